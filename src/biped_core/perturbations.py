@@ -8,6 +8,9 @@ None of these changes the control law. They wrap or parametrize what is around i
   period, so the noise has that sample rate; with the adaptive integrator of
   :func:`~biped_core.simulate.simulate` the "noise" would be redrawn at every stage of every step, which
   is no sensor model at all.
+* :class:`DelayedCommand` -- one subsystem's torques delayed by a whole number of control periods
+  (e.g. the prosthesis on its own computer behind a network link), the other's on time; sampled
+  simulation only, like the noise. (``simulate_sampled(latency_ticks=n)`` delays both.)
 * :func:`ground_step` -- the ``SimOptions.ground_heights`` of a single step up or down.
 * :func:`impact_section_states`, :func:`stride_differences` -- the Poincaré-section states of a
   simulation (start of each right stance, the exact post-impact states the simulator recorded) and the
@@ -21,12 +24,13 @@ decoupling) and simulate a plant ``build_model(BodyParameters(prosthesis_mass_sc
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ParameterError
-from .layout import NU, NX, N_PSI, Stance
+from .layout import HUMAN, NU, NX, N_PSI, PROSTHESIS, Stance, Subsystem
 from .measurements import ProsthesisMeasurement, measure_human, measure_prosthesis
 
 
@@ -99,6 +103,43 @@ class NoisyProsthesisImu:
         u = np.empty(NU)
         u[:3] = c.human.command(measure_human(c.model, ws, x, stance))
         u[3:] = c.prosthesis.command(self.noise.corrupt(measure_prosthesis(c.model, ws, x, stance), self.rng))
+        return u
+
+
+class DelayedCommand:
+    """``u = f(t, x, stance)`` of ``controller`` with ``subsystem``'s torques from ``ticks`` calls ago.
+
+    Before ``ticks`` calls have been made the oldest command is used (the first commands are computed
+    from the initial state, as in :func:`~biped_core.simulate.simulate_sampled`). Meant for the sampled
+    simulation, which calls the controller once per control period, so the delay is ``ticks * dt``.
+
+    Parameters
+    ----------
+    controller : callable
+        ``u = controller(t, x, stance)``, (6,).
+    subsystem : Subsystem
+        ``layout.HUMAN`` or ``layout.PROSTHESIS``: whose torques are delayed.
+    ticks : int
+        >= 0.
+    """
+
+    def __init__(self, controller, subsystem: Subsystem, ticks: int):
+        if subsystem not in (HUMAN, PROSTHESIS):
+            raise ParameterError("subsystem must be layout.HUMAN or layout.PROSTHESIS")
+        if not (isinstance(ticks, (int, np.integer)) and ticks >= 0):
+            raise ParameterError(f"ticks must be an integer >= 0, got {ticks!r}")
+        self.controller = controller
+        self.subsystem = subsystem
+        self.ticks = int(ticks)
+        self._idx = list(subsystem.u_idx)
+        self._queue: deque = deque()
+
+    def __call__(self, t: float, x: np.ndarray, stance: Stance) -> np.ndarray:
+        u = np.array(self.controller(t, x, stance), dtype=float)
+        self._queue.append(u[self._idx].copy())
+        if len(self._queue) > self.ticks + 1:
+            self._queue.popleft()
+        u[self._idx] = self._queue[0]
         return u
 
 

@@ -11,9 +11,10 @@ from biped_core.closed_loop import decentralized_controller
 from biped_core.errors import ParameterError
 from biped_core.gains import initial_gains
 from biped_core.gains_io import load_gains_yaml
-from biped_core.layout import NQ, NX, Stance
+from biped_core.layout import HUMAN, NQ, NX, PROSTHESIS, Stance
 from biped_core.measurements import measure_prosthesis
 from biped_core.perturbations import (
+    DelayedCommand,
     ImuAngleNoise,
     NoisyProsthesisImu,
     first_affected_stride,
@@ -94,6 +95,24 @@ def test_initial_gains_ignore_the_imus(ctrl, gait):
 def test_noise_wrapper_rejects_a_wrong_noise(ctrl):
     with pytest.raises(TypeError, match="ImuAngleNoise"):
         NoisyProsthesisImu(ctrl, 0.5)
+
+
+def test_delayed_command_delays_only_its_subsystem():
+    calls = iter(range(100))
+
+    def ramp(t, x, stance):  # u_k = k on every joint
+        return np.full(6, float(next(calls)))
+
+    d = DelayedCommand(ramp, PROSTHESIS, 2)
+    out = np.array([d(0.0, None, Stance.RIGHT) for _ in range(5)])
+    assert out[:, 0].tolist() == [0, 1, 2, 3, 4]  # human on time
+    assert out[:, 3].tolist() == [0, 0, 0, 1, 2]  # prosthesis 2 ticks late, first command until then
+    zero = DelayedCommand(lambda t, x, s: np.arange(6.0), HUMAN, 0)
+    assert np.array_equal(zero(0.0, None, Stance.RIGHT), np.arange(6.0))
+    with pytest.raises(ParameterError):
+        DelayedCommand(ramp, PROSTHESIS, -1)
+    with pytest.raises(ParameterError):
+        DelayedCommand(ramp, "prosthesis", 1)
 
 
 def test_ground_step_heights():
