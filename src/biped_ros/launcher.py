@@ -7,6 +7,10 @@ order. Each child also asks the kernel to send it SIGTERM if the launcher dies
 
 Stopping a child: SIGINT to its group (rclpy shuts down cleanly on it), then SIGTERM after
 ``grace`` s, then SIGKILL.
+
+A child can be started in a named network namespace (``start(..., netns="NS")``: ``ip netns exec NS
+argv``, e.g. the prosthesis controller on its own "host"); ``ip netns exec`` execs the command in
+place, so the child's pid, process group and parent-death signal are the same as without it.
 """
 
 from __future__ import annotations
@@ -19,6 +23,23 @@ import time
 from dataclasses import dataclass, field
 
 _PR_SET_PDEATHSIG = 1
+#: Where ``ip netns add NAME`` puts a named network namespace.
+NETNS_DIR = "/run/netns"
+
+
+def netns_argv(netns: str | None, argv: list) -> list:
+    """``argv`` run inside the named network namespace ``netns`` (unchanged when None).
+
+    Raises
+    ------
+    ValueError
+        If there is no namespace of that name (``ip netns add NAME`` creates one).
+    """
+    if netns is None:
+        return list(argv)
+    if not netns or "/" in netns or not os.path.exists(os.path.join(NETNS_DIR, netns)):
+        raise ValueError(f"no network namespace {netns!r} (none in {NETNS_DIR}; create it with `ip netns add {netns}`)")
+    return ["ip", "netns", "exec", netns, *argv]
 
 
 def _child_setup(parent_pid: int):
@@ -96,17 +117,20 @@ class ProcessGroup:
         self.children: list[Child] = []
         self._reported: set[int] = set()
 
-    def start(self, name: str, argv: list, *, log_path: str | None = None, grace: float | None = None) -> Child:
+    def start(self, name: str, argv: list, *, log_path: str | None = None, grace: float | None = None,
+              netns: str | None = None) -> Child:
         """Start ``argv`` as child ``name`` in a new session (``grace``: its own stop grace, s; e.g. a
-        recorder that must finish writing).
+        recorder that must finish writing; ``netns``: a named network namespace to run it in, see
+        :func:`netns_argv`).
 
         Raises
         ------
         ValueError
-            If a child of that name is already running.
+            If a child of that name is already running, or the namespace does not exist.
         """
         if any(c.name == name and c.returncode is None for c in self.children):
             raise ValueError(f"a child called {name!r} is already running")
+        argv = netns_argv(netns, argv)
         out = open(log_path, "ab") if log_path else None
         try:
             proc = subprocess.Popen(

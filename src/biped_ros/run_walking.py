@@ -5,6 +5,7 @@
     biped-run [--steps 50] [--gains initial|tuned|FILE] [--gait FILE] [--perturb-deg-s -2] [--tune-after N]
               [--mode lockstep|realtime] [--bag DIR | --no-bag] [--period 0.001] [--wait-for NODE ...]
               [--log-dir DIR] [--summary FILE] [--startup-timeout S] [--lockstep-timeout S]
+              [--netns NODE=NAMESPACE]
 
 Every node runs as its own process (:class:`biped_ros.launcher.ProcessGroup`) with localhost-only
 discovery and one ROS_DOMAIN_ID: the caller's when ``ROS_DOMAIN_ID`` is set (so other tools can join
@@ -32,6 +33,16 @@ naming the file and the problem; the controllers get a normalized copy. ``--gait
 Each controller writes its statistics (ticks answered, safe ticks, rejected input, publish counts) to
 ``NODE.stats.json`` in ``--log-dir`` (a temporary directory without it); one line per controller is
 printed after the summary.
+
+Network namespaces
+------------------
+``--netns prosthesis_controller=NS`` starts that node inside the network namespace NS (``ip netns add
+NS``, linked to the root namespace by the caller, e.g. a veth pair): the node on its own "host". DDS
+discovery must then cross a network link, so with ``--netns`` every node gets
+``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` (instead of LOCALHOST) and ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``
+(Fast DDS's shared-memory transport would otherwise carry the data past the link: the namespaces
+share /dev/shm); ``ROS_STATIC_PEERS`` and ``ROS_DOMAIN_ID`` are taken from the caller's environment.
+``bench/netns_experiment.py`` sets this up and tears it down.
 
 Exit codes: 0 the requested steps were walked; 1 the robot fell; 2 an error (a child died early, a
 timeout, a bad argument or file, a feature that is not available yet); 128 + signal number when
@@ -177,7 +188,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary", metavar="FILE", help="keep the simulator's JSON summary here (default: a temporary file)")
     p.add_argument("--startup-timeout", type=float, default=60.0, help="s to wait for the graph (60)")
     p.add_argument("--lockstep-timeout", type=float, default=5.0, help="s to wait for a tick's commands (5)")
+    p.add_argument("--netns", action="append", default=[], metavar="NODE=NAMESPACE",
+                   help="run NODE inside the named network namespace (repeatable); discovery becomes SUBNET, "
+                   "transport UDPv4 (see the module docstring)")
     return p
+
+
+#: Environment of every node when one of them runs in another network namespace.
+NETNS_ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+
+
+def netns_assignments(specs: list[str]) -> dict[str, str]:
+    """``{node: namespace}`` from ``--netns NODE=NAMESPACE`` values.
+
+    Raises
+    ------
+    ValueError
+        For a malformed value, an unknown node, a node given twice, or a namespace that does not exist.
+    """
+    from .launcher import netns_argv
+
+    known = (RECORDER_NODE, *NODE_MODULES)
+    out = {}
+    for spec in specs:
+        node, sep, ns = spec.partition("=")
+        if not sep or not node or not ns:
+            raise ValueError(f"--netns {spec!r}: expected NODE=NAMESPACE, e.g. prosthesis_controller=pros")
+        if node not in known:
+            raise ValueError(f"--netns {spec!r}: unknown node {node!r}; the graph's nodes are {', '.join(known)}")
+        if node in out:
+            raise ValueError(f"--netns: node {node!r} given twice")
+        netns_argv(ns, [])  # raises when the namespace does not exist
+        out[node] = ns
+    return out
 
 
 def domain_id(env: dict) -> str:
@@ -261,6 +304,7 @@ def check_arguments(args) -> None:
         raise ValueError(f"--gains {args.gains!r}: no such parameter file (or use 'initial')")
     if args.bag and os.path.exists(args.bag) and (not os.path.isdir(args.bag) or os.listdir(args.bag)):
         raise ValueError(f"--bag {args.bag!r} exists and is not an empty directory")
+    netns_assignments(args.netns)
     if args.gait:
         from biped_core.errors import GaitFileError
         from biped_core.gait import Gait
@@ -311,6 +355,9 @@ def run(argv=None) -> int:
     env["ROS_DOMAIN_ID"] = domain_id(env)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
+    netns = netns_assignments(args.netns)
+    if netns:
+        env.update(NETNS_ENV)
     tmp = tempfile.TemporaryDirectory(prefix="biped-run-")
     summary_path = os.path.abspath(args.summary) if args.summary else os.path.join(tmp.name, "summary.json")
     if args.log_dir:
@@ -332,10 +379,15 @@ def run(argv=None) -> int:
     t0 = time.monotonic()
     try:
         print(f"biped-run: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, mode {args.mode}, {args.steps} steps", flush=True)
+        if netns:
+            print(f"biped-run: discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}, transport {env['FASTDDS_BUILTIN_TRANSPORTS']}, "
+                  f"ROS_STATIC_PEERS={env.get('ROS_STATIC_PEERS', '')!r}", flush=True)
         for name, argv_ in extras + commands:
             log = os.path.join(args.log_dir, f"{name}.log") if args.log_dir else None
-            child = group.start(name, argv_, log_path=log, grace=RECORDER_GRACE if name == RECORDER_NODE else None)
-            print(f"biped-run: started {name} (pid {child.pid})", flush=True)
+            child = group.start(name, argv_, log_path=log, grace=RECORDER_GRACE if name == RECORDER_NODE else None,
+                                netns=netns.get(name))
+            where = f" in network namespace {netns[name]}" if name in netns else ""
+            print(f"biped-run: started {name} (pid {child.pid}){where}", flush=True)
         sim_code = None
         died = None
         while sim_code is None and died is None:
