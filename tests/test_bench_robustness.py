@@ -1,0 +1,98 @@
+"""bench/robustness.py's bookkeeping (no walks): conditions, jobs, section metrics and the tables, on
+synthetic section states with a known contraction."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def rb():
+    spec = importlib.util.spec_from_file_location("bench_robustness", REPO / "bench" / "robustness.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def geometric_states(rho, n, offset=0.0, jitter=0.0, seed=0):
+    """Section states x_k = x* + offset e_0 + 0.5 rho^k e_1 (+ jitter on e_2)."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros((n, 18))
+    x[:, 0] = offset
+    x[:, 1] = 0.5 * rho ** np.arange(n)
+    x[:, 2] = jitter * rng.standard_normal(n)
+    return x
+
+
+def test_conditions_are_the_issues(rb):
+    names = {c.name for c in rb.CONDITIONS}
+    for want in ("nominal", "prosthesis_mass_+20", "prosthesis_mass_-20", "human_mass_+10", "human_mass_-10",
+                 "ground_+1cm", "ground_-1cm", "ground_+2cm", "ground_-2cm", "imu_noise_0.5",
+                 "latency_1ms", "latency_2ms", "latency_5ms", "control_500Hz"):
+        assert want in names
+    c = rb.CONDITION_BY_NAME
+    assert c["nominal"].exact_orbit and c["ground_+2cm"].exact_orbit
+    assert not c["prosthesis_mass_+20"].exact_orbit and not c["latency_1ms"].exact_orbit
+    assert c["ground_-1cm"].first_stride == rb.GROUND_STEP_INDEX // 2 + 1 and c["nominal"].first_stride == 0
+    assert c["control_500Hz"].dt == 2e-3 and c["imu_noise_0.5"].sampled
+
+
+def test_jobs_cover_the_readings(rb):
+    conds = [rb.CONDITION_BY_NAME["nominal"]]
+    jobs = rb.make_jobs(conds, ["tuned", "initial"], ["a", "b", "c"], range(9), 50)
+    assert len(jobs) == 2 * (18 + 1 + 1)
+    a = [j for j in jobs if j[1] == "tuned" and j[2] == "a"]
+    assert sorted((j[3], j[4]) for j in a) == sorted((c, s * 2.0) for c in range(9) for s in (-1, 1))
+    assert len({j[6] for j in jobs if j[1] == "tuned"}) == 20  # a distinct noise seed per walk
+
+
+def test_exact_orbit_rate_is_the_deviation_decay(rb):
+    x = geometric_states(0.3, 26)
+    m = rb.section_metrics(x, np.zeros(18), rb.CONDITION_BY_NAME["nominal"])
+    assert m["rate_of"] == "d" and m["rate"] == pytest.approx(0.3, rel=1e-9)
+    assert m["fit_s"]["rate"] == pytest.approx(0.3, rel=1e-9)  # s_k decays at the same rate
+
+
+def test_mismatch_rate_is_the_stride_difference_decay(rb):
+    """A walk converging at 0.5 to a periodic walk 0.01 away from x*: rho_s finds 0.5, d_K the offset."""
+    x = geometric_states(0.5, 26, offset=0.01)
+    m = rb.section_metrics(x, np.zeros(18), rb.CONDITION_BY_NAME["prosthesis_mass_+20"])
+    assert m["rate_of"] == "s" and m["fit_d"] is None
+    assert m["rate"] == pytest.approx(0.5, rel=1e-6)
+    assert m["final_deviation"] == pytest.approx(0.01, rel=1e-4)
+
+
+def test_sampled_floor_is_the_tail(rb):
+    """With jitter (the hold, noise) the fit stops above TAIL_FLOOR_FACTOR x the tail's median."""
+    x = geometric_states(0.4, 26, offset=0.01, jitter=1e-4)
+    m = rb.section_metrics(x, np.zeros(18), rb.CONDITION_BY_NAME["sampled_1kHz"])
+    s = np.array(m["stride_difference"])
+    assert m["s_floor"] == pytest.approx(np.median(s[-rb.TAIL:]))
+    assert m["fit_s"]["rate"] == pytest.approx(0.4, rel=0.1)
+    last = m["fit_s"]["last_stride"]
+    assert s[last] > rb.TAIL_FLOOR_FACTOR * m["s_floor"]
+
+
+def test_tables(rb):
+    conds = [rb.CONDITION_BY_NAME["nominal"], rb.CONDITION_BY_NAME["latency_5ms"]]
+    walks = []
+    for c in conds:
+        for j in rb.make_jobs([c], ["tuned"], ["a", "b", "c"], [0], 50):
+            m = rb.section_metrics(geometric_states(0.3, 26, offset=0.0 if c.exact_orbit else 0.01), np.zeros(18), c)
+            fell = j[2] == "b"
+            walks.append({"condition": c.name, "gains": "tuned", "reading": j[2], "component": j[3], "amplitude_deg_s": j[4],
+                          "steps": 2 if fell else 50, "completed": not fell, "status": "fell" if fell else "completed",
+                          "reason": "", **m})
+    rows = rb.summarize(walks, conds, ["tuned"])
+    assert rows[0]["a"]["completed"] == 2 and rows[0]["b"]["completed"] is False
+    md = rb.markdown_tables(rows, 50, 2)
+    assert "| nominal | continuous | 2/2 | 50 | 0.30 / 0.30 | **2** (fell) |" in md
+    assert "| latency 5 ms (both) | ZOH 1000 Hz |" in md
