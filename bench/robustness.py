@@ -5,6 +5,8 @@ for the TUNED and the INITIAL gains.
     python bench/robustness.py [--workers 2] [--steps 50] [--gains tuned initial] [--readings a b c]
                                [--components 0,1,...,8] [--conditions NAME ...] [--list]
                                [--json ros2_ws/out/robustness.json] [--markdown FILE]
+    python bench/robustness.py --set sweep     # finer levels, reading (c), tuned gains:
+                                               # -> ros2_ws/out/robustness_sweep.json
 
 Every walk starts at the beginning of a right stance. Readings of the paper's perturbation (-2 deg/s
 "on the velocity components", section IV-B) as in :mod:`biped_core.verification`:
@@ -42,6 +44,9 @@ nominal decoupling matrices, built on the nominal model):
 * ``prosthesis_latency_{5,10}ms``: only the prosthesis's commands late (its own computer behind a link:
   :class:`biped_core.perturbations.DelayedCommand`), the human's on time; 1 kHz.
 * ``control_500Hz``: zero-order hold at 2 ms.
+
+``--set sweep`` runs :data:`SWEEP_CONDITIONS` instead (smaller mass errors and ground steps, lower noise,
+longer latencies) to locate where each disturbance alone -- reading (c) -- breaks the tuned walk.
 
 Measured per walk, on the Poincare section (start of each right stance; the exact post-impact states
 the simulator recorded; K = steps / 2 + 1 states with the initial one):
@@ -150,7 +155,20 @@ CONDITIONS = [
     Condition("prosthesis_latency_10ms", "latency 10 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=10),
     Condition("control_500Hz", "control at 500 Hz", sampled=True, dt=2e-3),
 ]
-CONDITION_BY_NAME = {c.name: c for c in CONDITIONS}
+
+#: Finer levels, to find where each disturbance breaks the walk (``--set sweep``: reading (c), tuned gains).
+SWEEP_CONDITIONS = [
+    *(Condition(f"prosthesis_mass_{p:+d}", f"prosthesis mass {p:+d} %", prosthesis_mass_scale=1 + p / 100) for p in (2, -2, 5, -5, 10, -10)),
+    *(Condition(f"human_mass_{p:+d}", f"human mass {p:+d} %", human_mass_scale=1 + p / 100) for p in (2, -2, 5, -5)),
+    *(Condition(f"ground_{m:+d}mm", f"ground step {m:+d} mm", ground_height_m=m / 1000) for m in (2, -2, 5, -5)),
+    Condition("imu_noise_0.1", "IMU noise 0.1 deg, 0.1 deg/s", sampled=True, imu_angle_deg=0.1, imu_rate_deg_s=0.1),
+    Condition("imu_noise_0.2", "IMU noise 0.2 deg, 0.2 deg/s", sampled=True, imu_angle_deg=0.2, imu_rate_deg_s=0.2),
+    Condition("latency_10ms", "latency 10 ms (both)", sampled=True, latency_ticks=10),
+    Condition("prosthesis_latency_20ms", "latency 20 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=20),
+]
+SETS = {"main": CONDITIONS, "sweep": SWEEP_CONDITIONS}
+CONDITION_BY_NAME = {c.name: c for c in CONDITIONS + SWEEP_CONDITIONS}
+assert len(CONDITION_BY_NAME) == len(CONDITIONS) + len(SWEEP_CONDITIONS), "condition names must be unique"
 
 
 # --- one walk (in a worker) -------------------------------------------------------------------------
@@ -337,28 +355,35 @@ def _steps(r: dict, n: int) -> str:
     return f"{r['steps']}" if r["completed"] else f"**{r['steps']}** (fell)"
 
 
-def markdown_tables(rows: list[dict], n_steps: int, n_a: int) -> str:
+def markdown_tables(rows: list[dict], n_steps: int, n_a: int, readings=("a", "b", "c")) -> str:
     out = []
     for g in dict.fromkeys(r["gains"] for r in rows):
         mine = [r for r in rows if r["gains"] == g]
         out.append(f"\n**{g.upper()} gains** ({n_steps}-step walks; rho = contraction per stride, of d_k = ||x_k - x*|| "
                    "on the rows marked d, of s_k = ||x_k+1 - x_k|| on the rows marked s; d_K = final ||x_K - x*||)\n")
-        out.append(f"| condition | control | (a) walks of {n_steps} steps | (a) min steps | (a) rho median / max | "
-                   "(b) steps | (b) rho | (b) d_K | (c) steps | (c) rho | (c) d_K | rho of |")
-        out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        head = ["condition", "control"]
+        if "a" in readings:
+            head += [f"(a) walks of {n_steps} steps", "(a) min steps", "(a) rho median / max"]
+        for r in ("b", "c"):
+            if r in readings:
+                head += [f"({r}) steps", f"({r}) rho", f"({r}) d_K"]
+        head.append("rho of")
+        out.append("| " + " | ".join(head) + " |")
+        out.append("|" + "---|" * len(head))
         for r in mine:
-            a, b, c = r.get("a"), r.get("b"), r.get("c")
+            a = r.get("a")
             cells = [r["label"], r["simulation"]]
-            if a:
-                cells += [f"{a['completed']}/{a['walks']}", str(a["steps_min"]),
-                          f"{_f(a['rate_median'])} / {_f(a['rate_max'])}" if a["rates_fitted"] else "—"]
-            else:
-                cells += ["—"] * 3
-            for x in (b, c):
-                if x:
-                    cells += [_steps(x, n_steps), _f(x["rate"]), _f(x["final_deviation"], ".1e")]
+            if "a" in readings:
+                if a:
+                    cells += [f"{a['completed']}/{a['walks']}", str(a["steps_min"]),
+                              f"{_f(a['rate_median'])} / {_f(a['rate_max'])}" if a["rates_fitted"] else "—"]
                 else:
                     cells += ["—"] * 3
+            for key in ("b", "c"):
+                if key not in readings:
+                    continue
+                x = r.get(key)
+                cells += [_steps(x, n_steps), _f(x["rate"]), _f(x["final_deviation"], ".1e")] if x else ["—"] * 3
             cells.append(r["rate_of"])
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
@@ -393,13 +418,16 @@ def build_parser():
     ap = argparse.ArgumentParser(prog="bench/robustness.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--workers", type=int, default=2, help="simulation processes (2)")
     ap.add_argument("--steps", type=int, default=50, help="steps per walk (50)")
-    ap.add_argument("--gains", nargs="+", default=["tuned", "initial"], choices=["tuned", "initial"])
+    ap.add_argument("--gains", nargs="+", choices=["tuned", "initial"], help="(tuned initial; sweep: tuned)")
     ap.add_argument("--tuned", default=str(TUNED_YAML), help="parameter YAML of the tuned gains")
-    ap.add_argument("--readings", nargs="+", default=["a", "b", "c"], choices=["a", "b", "c"])
+    ap.add_argument("--readings", nargs="+", choices=["a", "b", "c"], help="(a b c; sweep: c)")
     ap.add_argument("--components", default="0,1,2,3,4,5,6,7,8", help="velocity components of reading (a)")
-    ap.add_argument("--conditions", nargs="+", default=[c.name for c in CONDITIONS], metavar="NAME")
+    ap.add_argument("--set", choices=sorted(SETS), default="main",
+                    help="main: the issue's conditions; sweep: finer levels (default readings c, gains tuned)")
+    ap.add_argument("--conditions", nargs="+", metavar="NAME", help="a subset of the set's conditions (default: all)")
     ap.add_argument("--list", action="store_true", help="list the conditions and exit")
-    ap.add_argument("--json", default=str(DEFAULT_JSON), help=f"write everything here ({DEFAULT_JSON.relative_to(REPO)})")
+    ap.add_argument("--json", help=f"write everything here ({DEFAULT_JSON.relative_to(REPO)}; "
+                    "robustness_sweep.json for --set sweep)")
     ap.add_argument("--markdown", help="also write the tables to this file")
     ap.add_argument("--no-linear", action="store_true", help="skip the linearized rho(A) (~10 s)")
     return ap
@@ -407,9 +435,16 @@ def build_parser():
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    sweep = args.set == "sweep"
+    pool_ = SETS[args.set]
+    args.conditions = args.conditions or [c.name for c in pool_]
+    args.gains = args.gains or (["tuned"] if sweep else ["tuned", "initial"])
+    args.readings = args.readings or (["c"] if sweep else ["a", "b", "c"])
+    args.json = args.json or str(DEFAULT_JSON.with_name("robustness_sweep.json") if sweep else DEFAULT_JSON)
     if args.list:
-        for c in CONDITIONS:
-            print(f"{c.name:26s} {c.label} [{c.simulation}]")
+        for name, conds in SETS.items():
+            for c in conds:
+                print(f"{name:6s} {c.name:26s} {c.label} [{c.simulation}]")
         return 0
     unknown = [n for n in args.conditions if n not in CONDITION_BY_NAME]
     if unknown:
@@ -446,7 +481,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     rows = summarize(walks, conditions, args.gains)
     linear = None if args.no_linear else linear_prediction(args.tuned)
-    tables = markdown_tables(rows, args.steps, 2 * len(components))
+    tables = markdown_tables(rows, args.steps, 2 * len(components), args.readings)
     print(tables)
     if linear:
         print("\nlinearized two-step map (nominal model, continuous control): "
@@ -471,6 +506,8 @@ def main(argv=None) -> int:
         "ground_step_index": GROUND_STEP_INDEX,
         "walk_rtol": WALK_RTOL,
         "tuned_gains": os.path.relpath(args.tuned, REPO),
+        "set": args.set,
+        "readings": args.readings,
         "linear_prediction": linear,
     }
     doc = {"meta": meta, "conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
