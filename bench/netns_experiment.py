@@ -1,7 +1,7 @@
 """The prosthesis controller on its own "host": a network namespace linked to the simulator and the
 human controller, in REALTIME mode, over a clean link, then with one-way delay and packet loss.
 
-    python bench/netns_experiment.py [--steps 50] [--delays-ms 0 1 2 5 10] [--losses-pct 1 5 20]
+    python bench/netns_experiment.py [--steps 50] [--real-time-factor 0.25] [--delays-ms 0 1 2 5 10] [--losses-pct 1 5 20]
                                      [--perturb-deg-s -2] [--perturb-component torso_roll]
                                      [--gains ros2_ws/config/tuned.yaml] [--period 0.001]
                                      [--json ros2_ws/out/netns.json] [--markdown FILE] [--logs DIR]
@@ -17,6 +17,13 @@ at x* so that the link and the realtime hold are the only disturbance):
 3. ``link D ms``: the same over a TAP pair relayed by ``bench/tap_netem.py`` with one-way delay D
    (both directions) and no loss, for each ``--delays-ms`` (D = 0 measures the relay itself);
 4. ``link 0 ms, L % loss``: independent loss L per frame and direction, for each ``--losses-pct``.
+
+Pacing: on a 2-core machine the simulator alone needs ~1.1 ms of CPU per 1 kHz tick (measure, publish
+seven topics, integrate), so at real time factor 1 it falls behind, applies commands tens of ms old
+and the walk falls even with all nodes on localhost (the first run shows it). The runs are therefore
+paced at ``--real-time-factor`` (default 0.25: one 1 ms tick per 4 ms of wall time) and each link
+delay D (``--delays-ms``, in ms of SIM time, what the controllers see) is applied by the relay as D /
+factor ms of wall time. Loss does not depend on the pacing.
 
 Why a relay and not ``tc qdisc ... netem``: this kernel has ``# CONFIG_NET_SCH_NETEM is not set`` and
 no module directory, so ``tc qdisc add dev X root netem delay 1ms`` fails with "Specified qdisc kind
@@ -200,13 +207,14 @@ def section_metrics(summary: dict, x_star: np.ndarray) -> dict:
     return out
 
 
-def run_once(label: str, args, link: Link | None, logs: Path, domain: int, x_star) -> dict:
+def run_once(label: str, args, link: Link | None, logs: Path, domain: int, x_star, rtf: float) -> dict:
     logdir = logs / label.replace(" ", "_").replace("%", "pct").replace(",", "")
     logdir.mkdir(parents=True, exist_ok=True)
     summary_path = logdir / "summary.json"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "biped_ros.run_walking", "--mode", "realtime", "--no-bag", "--steps", str(args.steps),
            "--gains", str(args.gains), "--period", str(args.period), "--summary", str(summary_path),
+           "--real-time-factor", repr(float(rtf)),
            "--log-dir", str(logdir), "--startup-timeout", "90",
            "--perturb-deg-s", str(args.perturb_deg_s), "--perturb-component", args.perturb_component]
     if link is not None:
@@ -243,9 +251,9 @@ def _f(v, fmt=".2f"):
 
 
 def markdown(rows: list[dict], steps: int) -> str:
-    out = [f"| link | steps of {steps} | wall s / sim s | late ticks | prosthesis cmd age p50 / p99 / max (ms) | "
-           "human cmd age p50 / p99 (ms) | prosthesis safe ticks | rho_s | d_K | relay lateness p99 (ms) |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+    out = [f"| link (delay in sim time) | real time factor | steps of {steps} | wall s / sim s | late ticks | prosthesis cmd age p50 / p99 / max (ms) | "
+           "human cmd age p50 / p99 (ms) | prosthesis safe ticks | rho_s | d_K | relay lateness p99 (wall ms) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         age = r.get("command_age_ms", {})
         pa, ha = age.get("prosthesis", {}), age.get("human", {})
@@ -255,7 +263,7 @@ def markdown(rows: list[dict], steps: int) -> str:
         late = [v for v in late if v is not None]
         pst = r.get("prosthesis_controller") or {}
         out.append("| " + " | ".join([
-            r["label"], steps_cell, _f(r.get("wall_per_sim")), str(r.get("late_ticks", "—")),
+            r["label"], _f(r.get("real_time_factor"), "g"), steps_cell, _f(r.get("wall_per_sim")), str(r.get("late_ticks", "—")),
             f"{_f(pa.get('p50'))} / {_f(pa.get('p99'))} / {_f(pa.get('max'))}" if pa.get("n") else "—",
             f"{_f(ha.get('p50'))} / {_f(ha.get('p99'))}" if ha.get("n") else "—",
             str(pst.get("safe_ticks", "—")), _f(r.get("rate")), _f(r.get("final_deviation"), ".1e"),
@@ -272,7 +280,12 @@ def main(argv=None) -> int:
     ap.add_argument("--perturb-deg-s", type=float, default=-2.0,
                     help="initial perturbation, as biped-run (-2: the paper's; 0: start at x*)")
     ap.add_argument("--perturb-component", default="torso_roll", help="as biped-run (torso_roll)")
-    ap.add_argument("--delays-ms", type=float, nargs="*", default=[0.0, 1.0, 2.0, 5.0, 10.0])
+    ap.add_argument("--real-time-factor", type=float, default=0.25,
+                    help="sim s per wall s of the runs (0.25); the delays are scaled so that the controllers see them in sim time")
+    ap.add_argument("--no-rtf1-reference", action="store_true",
+                    help="skip the all-localhost run at real time factor 1 (on a 2-core machine: the simulator cannot hold 1 kHz)")
+    ap.add_argument("--delays-ms", type=float, nargs="*", default=[0.0, 1.0, 2.0, 5.0, 10.0],
+                    help="one-way link delays, ms of SIM time (the relay holds each frame delay / real_time_factor ms of wall time)")
     ap.add_argument("--losses-pct", type=float, nargs="*", default=[1.0, 5.0, 20.0])
     ap.add_argument("--no-localhost", action="store_true", help="skip the all-localhost reference run")
     ap.add_argument("--no-veth", action="store_true", help="skip the clean veth run")
@@ -296,19 +309,25 @@ def main(argv=None) -> int:
     probe = netem_available()
     print(f"netns_experiment: tc netem: {'available' if probe.get('netem') else 'NOT available: ' + probe.get('error', '')} "
           f"({probe.get('kernel_config', '')}); delays and losses come from bench/tap_netem.py", flush=True)
-    plan = []
+    rtf = float(args.real_time_factor)
+    if not 0.0 < rtf <= 1.0:
+        print(f"netns_experiment: --real-time-factor must be in (0, 1], got {rtf}", file=sys.stderr)
+        return 2
+    plan = []  # (label, link spec or None, real time factor); a spec's delay is in ms of WALL time
+    if not args.no_rtf1_reference and rtf != 1.0:
+        plan.append(("localhost, real time factor 1", None, 1.0))
     if not args.no_localhost:
-        plan.append(("localhost", None))
+        plan.append(("localhost", None, rtf))
     if not args.no_veth:
-        plan.append(("veth (kernel)", ("veth", 0.0, 0.0)))
+        plan.append(("veth (kernel)", ("veth", 0.0, 0.0), rtf))
     for d in args.delays_ms:
-        plan.append((f"relay {d:g} ms", ("relay", d, 0.0)))
+        plan.append((f"relay {d:g} ms" + (f" ({d / rtf:g} ms wall)" if d and rtf != 1.0 else ""), ("relay", d / rtf, 0.0), rtf))
     for l in args.losses_pct:
-        plan.append((f"relay 0 ms, {l:g} % loss", ("relay", 0.0, l / 100)))
+        plan.append((f"relay 0 ms, {l:g} % loss", ("relay", 0.0, l / 100), rtf))
     rows = []
     t_all = time.monotonic()
     try:
-        for label, spec in plan:
+        for label, spec, run_rtf in plan:
             link = None
             if spec is not None:
                 kind, d, l = spec
@@ -319,7 +338,9 @@ def main(argv=None) -> int:
                 link.setup()
             try:
                 print(f"netns_experiment: {label} ...", flush=True)
-                row = run_once(label, args, link, logs, args.domain, x_star)
+                row = run_once(label, args, link, logs, args.domain, x_star, run_rtf)
+                row["real_time_factor"] = run_rtf
+                row["delay_sim_ms"] = (link.delay_ms * run_rtf) if link is not None else 0.0
             finally:
                 if link is not None:
                     link.teardown()
@@ -347,7 +368,8 @@ def main(argv=None) -> int:
     doc = {"meta": {"command": " ".join(["python", "bench/netns_experiment.py", *(argv if argv is not None else sys.argv[1:])]),
                     "host": platform.node(), "cpus": os.cpu_count(), "load_avg_at_end": os.getloadavg(),
                     "netem_probe": probe, "domain": args.domain, "wall_s": total, "steps": args.steps,
-                    "gains": os.path.relpath(args.gains, REPO), "period": args.period},
+                    "gains": os.path.relpath(args.gains, REPO), "period": args.period, "real_time_factor": rtf,
+                    "perturb_deg_s": args.perturb_deg_s, "perturb_component": args.perturb_component},
            "runs": rows, "markdown": table}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(doc, indent=1))

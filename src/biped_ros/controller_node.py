@@ -102,6 +102,7 @@ SETTINGS = {
     "safe_damping": (float, DEFAULT_SAFE_DAMPING, f"joint damping of the safe command u = -d dq, N m s/rad, in [0, {MAX_SAFE_DAMPING:g}]"),
     "input_timeout": (float, DEFAULT_INPUT_TIMEOUT, f"wall seconds without input before the node holds the safe command (0: never), <= {MAX_INPUT_TIMEOUT:g}"),
     "diagnostics_period": (float, DEFAULT_DIAGNOSTICS_PERIOD, "wall seconds between /diagnostics publications of an unchanged status (0: changes only)"),
+    "best_effort_inputs": (bool, False, "subscribe to the sensor topics best effort: a lost message is skipped, not retransmitted (realtime runs over a lossy link)"),
 }
 
 _TOPIC_PARSERS = {
@@ -139,7 +140,8 @@ class LocalControllerNode(Node):
     Gains (see :mod:`biped_ros.gain_parameters`), plus the read-only :data:`SETTINGS`:
     ``control_period`` (s, 0.001), ``gait_file`` (string), ``stats_file`` (string), ``safe_damping``
     (N m s/rad, 5), ``input_timeout`` (s of wall time, 0.5; 0 disables the stale check) and
-    ``diagnostics_period`` (s of wall time, 1). ``use_sim_time`` must stay false: ``/clock`` is not
+    ``diagnostics_period`` (s of wall time, 1), ``best_effort_inputs`` (bool, false: reliable
+    sensor subscriptions). ``use_sim_time`` must stay false: ``/clock`` is not
     one of the controllers' inputs.
 
     Raises
@@ -164,6 +166,9 @@ class LocalControllerNode(Node):
         if self.get_parameter("use_sim_time").value:
             raise ParameterError(f"{name}: use_sim_time must be false: /clock is not one of the controller's inputs")
         self.stats_file = values["stats_file"]
+        if not isinstance(values["best_effort_inputs"], bool):
+            raise ParameterError(f"best_effort_inputs = {values['best_effort_inputs']!r} must be true or false")
+        self.best_effort_inputs = values["best_effort_inputs"]
         self.safe_damping = _finite_in("safe_damping", values["safe_damping"], 0.0, MAX_SAFE_DAMPING, "N m s/rad")
         self.input_timeout = _finite_in("input_timeout", values["input_timeout"], 0.0, MAX_INPUT_TIMEOUT, "s")
         self.diagnostics_period = diag_period = _finite_in("diagnostics_period", values["diagnostics_period"], 0.0, 3600.0, "s")
@@ -204,6 +209,7 @@ class LocalControllerNode(Node):
             on_faulted=self._on_faulted,
             input_timeout=self.input_timeout or None,
             clock=clock,
+            best_effort=self.best_effort_inputs,
         )
         self.timings = Timings()
         self.answered = 0  # ticks answered by the control law

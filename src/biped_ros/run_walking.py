@@ -4,7 +4,7 @@
 
     biped-run [--steps 50] [--gains tuned|initial|FILE] [--gait FILE]
               [--perturb-deg-s -2] [--perturb-component torso_roll|NAME|all] [--tune-after N [--tune-live]]
-              [--mode lockstep|realtime] [--bag DIR | --no-bag] [--period 0.001] [--wait-for NODE ...]
+              [--mode lockstep|realtime [--real-time-factor 1] [--best-effort]] [--bag DIR | --no-bag] [--period 0.001] [--wait-for NODE ...]
               [--log-dir DIR] [--summary FILE] [--startup-timeout S] [--lockstep-timeout S]
               [--netns NODE=NAMESPACE]
 
@@ -259,6 +259,11 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--bag", metavar="DIR", help="record into this bag directory (default: ros2_ws/bags/<UTC time>)")
     rec.add_argument("--no-bag", action="store_true", help="do not record the run")
     p.add_argument("--period", type=float, default=1e-3, help="control period, s (0.001)")
+    p.add_argument("--real-time-factor", type=float, default=1.0, metavar="R",
+                   help="realtime mode: sim seconds per wall second (1); below 1 for a machine that cannot hold the control rate")
+    p.add_argument("--best-effort", action="store_true",
+                   help="realtime mode: controllers read their sensors and the simulator its commands best effort "
+                   "(a lost message is skipped, not retransmitted; for lossy links)")
     p.add_argument("--wait-for", nargs="+", default=[], metavar="NODE", help="extra nodes the simulator waits for before tick 0")
     p.add_argument("--log-dir", metavar="DIR", help="write each process's output to DIR/NAME.log (default: this terminal)")
     p.add_argument("--summary", metavar="FILE", help="keep the simulator's JSON summary here (default: a temporary file)")
@@ -360,12 +365,16 @@ def node_commands(args, summary_path: str, wait_for: list[str], params_file: str
             ros += ["-p", f"control_period:={float(args.period)!r}"]
         if stats_dir:
             ros += ["-p", f"stats_file:={os.path.join(stats_dir, f'{name}.stats.json')}"]
+        if args.best_effort:
+            ros += ["-p", "best_effort_inputs:=true"]
         out.append((name, [py, "-m", NODE_MODULES[name], *ros]))
     sim_args = [
         "--ros-args",
         "-p", f"mode:={args.mode}",
         "-p", f"steps:={int(args.steps)}",
         "-p", f"control_period:={float(args.period)!r}",
+        "-p", f"real_time_factor:={float(args.real_time_factor)!r}",
+        "-p", f"best_effort_commands:={'true' if args.best_effort else 'false'}",
         "-p", f"perturb_deg_s:={_ros_list(perturbation_vector(args))}",
         "-p", f"summary_file:={summary_path}",
         "-p", f"startup_timeout:={float(args.startup_timeout)!r}",
@@ -384,6 +393,12 @@ def check_arguments(args) -> None:
     :func:`controller_parameter_sections`)."""
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    if not (0.0 < args.real_time_factor <= 100.0):
+        raise ValueError(f"--real-time-factor must be in (0, 100] sim s per wall s, got {args.real_time_factor}")
+    if args.best_effort and args.mode != "realtime":
+        raise ValueError("--best-effort needs --mode realtime (lockstep waits for every message; a lost one would stall the run)")
+    if args.real_time_factor != 1.0 and args.mode != "realtime":
+        raise ValueError("--real-time-factor paces the realtime mode; add --mode realtime (lockstep runs as fast as the graph answers)")
     if args.gains not in GAIN_FILES and not os.path.isfile(args.gains):
         raise ValueError(f"--gains {args.gains!r}: no such parameter file (or use 'tuned' or 'initial')")
     if args.tune_after is not None:

@@ -68,6 +68,8 @@ class RunSummary:
         s (wall time of the tick loop, discovery excluded).
     control_period : float
         s.
+    real_time_factor : float or None
+        Realtime mode: sim seconds per wall second the loop was paced at (None in lockstep).
     initial_state : list of float
         (18,) unperturbed initial state (the deviation reference).
     initial_stance : str
@@ -84,7 +86,7 @@ class RunSummary:
     ticks_without_command : dict
         Realtime mode: ``{subsystem: ticks held at zero torque because no command had arrived yet}``.
     late_ticks : int
-        Realtime mode: ticks started more than one period after their deadline.
+        Realtime mode: ticks started more than one (wall) period after their deadline.
     domain_id : str
     published : dict
         ``{topic: messages the simulator published}`` (compared with a bag's counts).
@@ -99,6 +101,7 @@ class RunSummary:
     sim_time: float = 0.0
     wall_time: float = 0.0
     control_period: float = 1e-3
+    real_time_factor: float | None = None
     initial_state: list = field(default_factory=list)
     initial_stance: str = "right"
     perturbation_deg_s: list = field(default_factory=list)
@@ -155,7 +158,9 @@ class RunSummary:
             f"run {self.status}{': ' + self.reason if self.reason else ''}",
             f"  steps walked: {self.steps_walked} of {self.steps_requested} "
             f"({self.ticks} ticks, {self.sim_time:.3f} s simulated in {self.wall_time:.2f} s wall, "
-            f"{self.wall_per_sim:.2f} wall s per sim s, {self.mode})",
+            f"{self.wall_per_sim:.2f} wall s per sim s, {self.mode}"
+            + (f" paced at {self.real_time_factor:g} sim s per wall s" if self.real_time_factor not in (None, 1.0) else "")
+            + ")",
         ]
         if self.perturbation_deg_s:
             lines.append(f"  initial perturbation: {describe_perturbation(self.perturbation_deg_s)}")

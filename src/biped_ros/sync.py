@@ -63,6 +63,9 @@ class StampSync:
         Wall seconds after which a silent topic is stale (None: never).
     clock : callable
         Wall clock in seconds (default ``time.monotonic``).
+    best_effort : bool
+        Subscribe best effort (a lost message is skipped; its tick is never complete and is dropped
+        after ``max_pending`` newer ones) instead of reliable.
 
     Attributes
     ----------
@@ -85,6 +88,7 @@ class StampSync:
         on_faulted: Callable[[int, dict, dict], None] | None = None,
         input_timeout: float | None = None,
         clock: Callable[[], float] = time.monotonic,
+        best_effort: bool = False,
     ):
         self._names = tuple(t.name for t in topics)
         self._callback = callback
@@ -103,7 +107,7 @@ class StampSync:
         self._armed_at: float | None = None
         #: During ``on_faulted``: the missing topics that are stale (the others hold a rejected message).
         self.stale_faults: set[str] = set()
-        self.subscriptions = [create_subscription(node, t, self._make_handler(t.name)) for t in topics]
+        self.subscriptions = [create_subscription(node, t, self._make_handler(t.name), best_effort=best_effort) for t in topics]
 
     @property
     def topic_names(self) -> tuple[str, ...]:

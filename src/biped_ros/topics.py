@@ -12,6 +12,13 @@ reliable keep-last writer overwrites samples that a slow reader has not acknowle
 depth of the *writer* history is what a recorder that is descheduled for a while needs (1 s at 1 kHz;
 with depth 10 a recorder that stalls for 10 ms loses messages). Depth does not affect QoS matching.
 
+Best effort, for realtime runs over a lossy link: the controllers' sensor subscriptions
+(``best_effort_inputs``) and the simulator's command subscriptions (``best_effort_commands``) can be
+made best-effort readers (``biped-run --best-effort``). A reliable writer serves a best-effort reader
+without retransmissions while its reliable readers (a recorder) still get everything, so a lost frame
+costs the control loop one tick instead of a retransmission round (at 5 % loss the reliable readers saw
+command ages of ~300 ms: ``bench/netns_experiment.py``). Lockstep needs every message and stays reliable.
+
 Every publisher made by :func:`create_publisher` counts what it publishes (:func:`publish_counts`), so
 that a node can report, at exit, exactly how many messages it sent per topic (compared with a bag's
 counts by the zero-drop tests).
@@ -114,14 +121,15 @@ SUBSCRIPTION_DEPTH = 10
 PUBLISHER_DEPTH = 1000
 
 
-def qos(depth: int = SUBSCRIPTION_DEPTH):
-    """The QoS profile of the graph's topics: reliable, keep last ``depth`` (10), volatile."""
+def qos(depth: int = SUBSCRIPTION_DEPTH, *, best_effort: bool = False):
+    """The QoS profile of the graph's topics: reliable (``best_effort``: best effort), keep last
+    ``depth`` (10), volatile."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE,
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
     )
 
@@ -180,6 +188,7 @@ def create_publisher(node, t: Topic, depth: int = PUBLISHER_DEPTH) -> CountedPub
     return pub
 
 
-def create_subscription(node, t: Topic, callback):
-    """``node.create_subscription`` for a topic of the table, with its message class and :func:`qos`."""
-    return node.create_subscription(message_class(t.msg_type), t.name, callback, qos())
+def create_subscription(node, t: Topic, callback, *, best_effort: bool = False):
+    """``node.create_subscription`` for a topic of the table, with its message class and :func:`qos`
+    (``best_effort``: a best-effort reader; see the module docstring)."""
+    return node.create_subscription(message_class(t.msg_type), t.name, callback, qos(best_effort=best_effort))

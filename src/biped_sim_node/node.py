@@ -13,9 +13,14 @@ Modes (parameter ``mode``):
     -> measurement -> ``command`` -> ``advance``) bit for bit. A command missing for
     ``lockstep_timeout`` s stops the run with a message naming the silent node.
 ``realtime``
-    tick k starts at wall time ``start + k * control_period``: publish tick k, take the latest command
-    of each controller (zero torque until the first one arrives), integrate. The age of the applied
-    commands (tick time minus command stamp) is reported as percentiles.
+    tick k starts at wall time ``start + k * control_period / real_time_factor``: publish tick k, take
+    the latest command of each controller (zero torque until the first one arrives), integrate. The age
+    of the applied commands (tick time minus command stamp, in sim time) is reported as percentiles.
+    ``real_time_factor`` (sim seconds per wall second, default 1) below 1 paces the loop slower than
+    the wall clock, for a machine that cannot hold the control rate (a tick here costs ~1 ms of
+    publishing and integration on one core): the controllers then have ``control_period /
+    real_time_factor`` of wall time to answer each tick, and a wall-clock delay D on a link is a
+    delay of ``D * real_time_factor`` in sim time.
 
 Before tick 0 the node waits (up to ``startup_timeout`` s) until both controllers are subscribed to
 their topics and publish their commands, the nodes of ``wait_for_nodes`` (e.g. a recorder) subscribe to
@@ -106,6 +111,8 @@ SETTLE_TIME = 0.2
 LINGER = 0.1
 #: Realtime mode: at most this many pending callbacks are processed between two ticks.
 MAX_DRAIN = 8
+#: Upper bound of ``real_time_factor`` (sim s per wall s): faster than this is lockstep's job.
+MAX_REAL_TIME_FACTOR = 100.0
 
 
 class StartupTimeout(RuntimeError):
@@ -124,11 +131,13 @@ class BipedSimNode(Node):
     ``gait_file`` (str, empty: the shipped gait), ``initial_state`` (18 doubles, q rad then dq rad/s;
     default: the gait's fixed point x*),
     ``initial_stance`` (``right``/``left``), ``perturb_deg_s`` (1 or 9 doubles, deg/s added to dq),
+    ``real_time_factor`` (sim s per wall s, realtime mode, 1; in (0, 100]),
     ``lockstep_timeout`` (s, 5), ``startup_timeout`` (s, 60), ``wait_for_nodes`` (string array),
     ``wait_for_subscribers`` (string array of ``NODE:TOPIC``),
     ``imu.orientation_std`` (rad), ``imu.gyro_std`` (rad/s), ``imu.gyro_bias`` (3 doubles, rad/s),
     ``imu.accel_std`` (m/s^2), ``imu.seed`` (int), ``summary_file`` (path, empty: none),
-    ``markers_rate`` (Hz of sim time, 50; 0: no markers), ``markers_trace_length`` (int, 150).
+    ``markers_rate`` (Hz of sim time, 50; 0: no markers), ``markers_trace_length`` (int, 150),
+    ``best_effort_commands`` (bool, false; realtime only).
 
     Raises
     ------
@@ -147,6 +156,17 @@ class BipedSimNode(Node):
             self.period_ns = period_ns(self.dt)
         except ValueError as err:
             raise ParameterError(str(err)) from None
+        self.real_time_factor = float(p["real_time_factor"])
+        if not (np.isfinite(self.real_time_factor) and 0.0 < self.real_time_factor <= MAX_REAL_TIME_FACTOR):
+            raise ParameterError(
+                f"real_time_factor must be in (0, {MAX_REAL_TIME_FACTOR:g}] sim seconds per wall second "
+                f"(1: realtime, 0.25: four times slower), got {self.real_time_factor!r}"
+            )
+        self.best_effort_commands = p["best_effort_commands"]
+        if not isinstance(self.best_effort_commands, bool):
+            raise ParameterError(f"best_effort_commands = {self.best_effort_commands!r} must be true or false")
+        if self.best_effort_commands and self.mode == "lockstep":
+            raise ParameterError("best_effort_commands needs mode realtime: lockstep waits for every command, a lost one would stall the run")
         self.steps = int(p["steps"])
         if self.steps < 1:
             raise ParameterError(f"steps must be >= 1, got {self.steps}")
@@ -211,7 +231,8 @@ class BipedSimNode(Node):
         self._frame_id = {leg: self.model.pin_model.frames[self.model.thigh_frame[leg]].name for leg in Stance}
         self._commands: dict[str, tuple[int, np.ndarray] | None] = {s.name: None for s in SUBSYSTEMS}
         self._command_subs = [
-            create_subscription(self, COMMAND_TOPIC[s.name], self._command_handler(s)) for s in SUBSYSTEMS
+            create_subscription(self, COMMAND_TOPIC[s.name], self._command_handler(s), best_effort=self.best_effort_commands)
+            for s in SUBSYSTEMS
         ]
         self.command_age = {s.name: Timings() for s in SUBSYSTEMS}
         self.without_command = {s.name: 0 for s in SUBSYSTEMS}
@@ -226,6 +247,7 @@ class BipedSimNode(Node):
             ("mode", "lockstep", "lockstep (deterministic: wait for both commands of each tick) or realtime"),
             ("control_period", 1e-3, "control period, s (a whole number of nanoseconds)"),
             ("steps", 10, "stop after this many impacts (steps), >= 1"),
+            ("real_time_factor", 1.0, "realtime mode: sim seconds per wall second, in (0, 100] (1: realtime; 0.25: four times slower than the wall clock)"),
             ("initial_state", Parameter.Type.DOUBLE_ARRAY, "initial state: 9 coordinates (rad) then 9 rates (rad/s), layout order; empty: the gait's fixed point x* (or its mirror for a left-stance start)"),
             ("initial_stance", "right", "stance leg of the first step: right or left"),
             ("perturb_deg_s", [0.0], "deg/s added to the initial rates: 1 value (all 9 rates) or 9 values"),
@@ -241,6 +263,7 @@ class BipedSimNode(Node):
             ("summary_file", "", "write the run summary as JSON to this path (empty: do not)"),
             ("markers_rate", 50.0, "publish /biped/markers at this rate, Hz of sim time (0: never)"),
             ("markers_trace_length", 150, "pelvis positions in the torso trace of /biped/markers (>= 2)"),
+            ("best_effort_commands", False, "realtime mode: subscribe to the effort commands best effort (a lost command is skipped, not retransmitted)"),
         ]
         return declare_read_only(self, specs)
 
@@ -452,13 +475,14 @@ class BipedSimNode(Node):
                         raise LockstepTimeout(self.reason)
             else:
                 start = time.perf_counter()
+                wall_period = self.dt / self.real_time_factor
                 while not self.status:
-                    deadline = start + self.tick * self.dt
+                    deadline = start + self.tick * wall_period
                     now = time.perf_counter()
                     if now < deadline:
                         spin_once(deadline - now)
                         continue
-                    if now - deadline > self.dt:
+                    if now - deadline > wall_period:
                         self.late_ticks += 1
                     self._realtime_tick()
                     self._drain(spin_once)
@@ -495,6 +519,7 @@ class BipedSimNode(Node):
             sim_time=float(self.state.t),
             wall_time=float(getattr(self, "wall_time", 0.0)),
             control_period=self.dt,
+            real_time_factor=self.real_time_factor if self.mode == "realtime" else None,
             initial_state=[float(v) for v in self.x0],
             initial_stance=self.stance0.name.lower(),
             perturbation_deg_s=[float(v) for v in self.perturb_deg_s],

@@ -217,6 +217,25 @@ def test_realtime_mode_reports_command_ages(ros_env, tmp_path):
     assert "command age: p50" in run.stdout
 
 
+def test_realtime_pacing_never_runs_ahead_of_the_real_time_factor(ros_env, tmp_path):
+    """At real time factor 0.5 tick k starts no earlier than k * 2 ms of wall time: the loop can fall
+    behind (a slow machine) but never run ahead, so wall/sim >= 1 / 0.5 (up to the last tick's period)."""
+    from biped_ros.summary import RunSummary
+
+    summary = tmp_path / "summary.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "biped_ros.run_walking", "--mode", "realtime", "--real-time-factor", "0.5", "--steps", "1",
+         "--summary", str(summary), "--log-dir", str(tmp_path), "--no-bag"],
+        env=ros_env, capture_output=True, text=True, timeout=120, cwd=REPO,
+    )  # fmt: skip
+    assert run.returncode in (0, 1), (run.stdout, run.stderr)
+    s = RunSummary.read(str(summary))
+    assert s.real_time_factor == 0.5 and s.ticks > 100
+    one_tick = s.control_period / 0.5 / s.sim_time  # the last tick's wall period, relative
+    assert s.wall_per_sim >= 2.0 * (1 - one_tick)
+    assert "paced at 0.5 sim s per wall s" in run.stdout
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -227,6 +246,10 @@ def test_realtime_mode_reports_command_ages(ros_env, tmp_path):
         (["--perturb-component", "nose"], "argument --perturb-component: invalid choice: 'nose'"),
         (["--gains", "/no/such/file.yaml"], "no such parameter file"),
         (["--steps", "0"], "--steps must be >= 1"),
+        (["--mode", "realtime", "--real-time-factor", "0"], "--real-time-factor must be in (0, 100]"),
+        (["--mode", "realtime", "--real-time-factor", "nan"], "--real-time-factor must be in (0, 100]"),
+        (["--real-time-factor", "0.5"], "--real-time-factor paces the realtime mode; add --mode realtime"),
+        (["--best-effort"], "--best-effort needs --mode realtime"),
     ],
 )
 def test_bad_flags_fail_before_starting_anything(ros_env, args, message):
