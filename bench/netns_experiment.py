@@ -7,16 +7,19 @@ human controller, in REALTIME mode, over a clean link, then with one-way delay a
                                      [--json ros2_ws/out/netns.json] [--markdown FILE] [--logs DIR]
     ./ros2_ws/netns_experiment.sh ...                # the same, after bootstrapping .venv (needs root)
 
-Runs, one after the other (``biped-run --mode realtime --no-bag``; the walk starts from the paper's
-perturbation as the default run does, -2 deg/s on the torso roll rate, ``--perturb-deg-s 0`` starts
-at x* so that the link and the realtime hold are the only disturbance):
+Runs, one after the other (``biped-run --mode realtime --no-bag``; the walk starts at x*, so that the
+link and the realtime hold are the only disturbance; ``--perturb-deg-s -2`` starts from the paper's
+perturbation on the torso roll rate as the default run does, which is 94 % of the tuned walk's
+measured basin radius, 2.125 deg/s, so little else may be added to it):
 
 1. ``localhost``: all three nodes in the root namespace (the reference; localhost discovery);
 2. ``veth``: the prosthesis controller in namespace NS (``ip netns add``), linked by a veth pair
    10.231.0.1/24 (root) -- 10.231.0.2/24 (NS): the kernel's clean link;
 3. ``link D ms``: the same over a TAP pair relayed by ``bench/tap_netem.py`` with one-way delay D
    (both directions) and no loss, for each ``--delays-ms`` (D = 0 measures the relay itself);
-4. ``link 0 ms, L % loss``: independent loss L per frame and direction, for each ``--losses-pct``.
+4. ``link 0 ms, L % loss``: independent loss L per frame and direction, for each ``--losses-pct``,
+   with the graph's reliable QoS and again with ``biped-run --best-effort`` (best-effort readers: a
+   lost frame is skipped instead of retransmitted).
 
 Pacing: on a 2-core machine the simulator alone needs ~1.1 ms of CPU per 1 kHz tick (measure, publish
 seven topics, integrate), so at real time factor 1 it falls behind, applies commands tens of ms old
@@ -207,14 +210,14 @@ def section_metrics(summary: dict, x_star: np.ndarray) -> dict:
     return out
 
 
-def run_once(label: str, args, link: Link | None, logs: Path, domain: int, x_star, rtf: float) -> dict:
+def run_once(label: str, args, link: Link | None, logs: Path, domain: int, x_star, rtf: float, best_effort: bool = False) -> dict:
     logdir = logs / label.replace(" ", "_").replace("%", "pct").replace(",", "")
     logdir.mkdir(parents=True, exist_ok=True)
     summary_path = logdir / "summary.json"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "biped_ros.run_walking", "--mode", "realtime", "--no-bag", "--steps", str(args.steps),
            "--gains", str(args.gains), "--period", str(args.period), "--summary", str(summary_path),
-           "--real-time-factor", repr(float(rtf)),
+           "--real-time-factor", repr(float(rtf)), *(["--best-effort"] if best_effort else []),
            "--log-dir", str(logdir), "--startup-timeout", "90",
            "--perturb-deg-s", str(args.perturb_deg_s), "--perturb-component", args.perturb_component]
     if link is not None:
@@ -277,8 +280,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--gains", default=str(TUNED_YAML))
     ap.add_argument("--period", type=float, default=1e-3)
-    ap.add_argument("--perturb-deg-s", type=float, default=-2.0,
-                    help="initial perturbation, as biped-run (-2: the paper's; 0: start at x*)")
+    ap.add_argument("--perturb-deg-s", type=float, default=0.0,
+                    help="initial perturbation, as biped-run (0: start at x*; -2: the paper's)")
     ap.add_argument("--perturb-component", default="torso_roll", help="as biped-run (torso_roll)")
     ap.add_argument("--real-time-factor", type=float, default=0.25,
                     help="sim s per wall s of the runs (0.25); the delays are scaled so that the controllers see them in sim time")
@@ -286,7 +289,9 @@ def main(argv=None) -> int:
                     help="skip the all-localhost run at real time factor 1 (on a 2-core machine: the simulator cannot hold 1 kHz)")
     ap.add_argument("--delays-ms", type=float, nargs="*", default=[0.0, 1.0, 2.0, 5.0, 10.0],
                     help="one-way link delays, ms of SIM time (the relay holds each frame delay / real_time_factor ms of wall time)")
-    ap.add_argument("--losses-pct", type=float, nargs="*", default=[1.0, 5.0, 20.0])
+    ap.add_argument("--losses-pct", type=float, nargs="*", default=[1.0, 5.0, 20.0],
+                    help="independent loss per frame and direction, %%, with reliable QoS (the default) and again with --best-effort")
+    ap.add_argument("--no-best-effort", action="store_true", help="skip the best-effort repetitions of the loss runs")
     ap.add_argument("--no-localhost", action="store_true", help="skip the all-localhost reference run")
     ap.add_argument("--no-veth", action="store_true", help="skip the clean veth run")
     ap.add_argument("--domain", type=int, default=60 + os.getpid() % 40, help="ROS_DOMAIN_ID (60..99 from the pid)")
@@ -313,21 +318,24 @@ def main(argv=None) -> int:
     if not 0.0 < rtf <= 1.0:
         print(f"netns_experiment: --real-time-factor must be in (0, 1], got {rtf}", file=sys.stderr)
         return 2
-    plan = []  # (label, link spec or None, real time factor); a spec's delay is in ms of WALL time
+    plan = []  # (label, link spec or None, real time factor, best effort); a spec's delay is in ms of WALL time
     if not args.no_rtf1_reference and rtf != 1.0:
-        plan.append(("localhost, real time factor 1", None, 1.0))
+        plan.append(("localhost, real time factor 1", None, 1.0, False))
     if not args.no_localhost:
-        plan.append(("localhost", None, rtf))
+        plan.append(("localhost", None, rtf, False))
     if not args.no_veth:
-        plan.append(("veth (kernel)", ("veth", 0.0, 0.0), rtf))
+        plan.append(("veth (kernel)", ("veth", 0.0, 0.0), rtf, False))
     for d in args.delays_ms:
-        plan.append((f"relay {d:g} ms" + (f" ({d / rtf:g} ms wall)" if d and rtf != 1.0 else ""), ("relay", d / rtf, 0.0), rtf))
+        plan.append((f"relay {d:g} ms" + (f" ({d / rtf:g} ms wall)" if d and rtf != 1.0 else ""), ("relay", d / rtf, 0.0), rtf, False))
     for l in args.losses_pct:
-        plan.append((f"relay 0 ms, {l:g} % loss", ("relay", 0.0, l / 100), rtf))
+        plan.append((f"relay 0 ms, {l:g} % loss", ("relay", 0.0, l / 100), rtf, False))
+    if not args.no_best_effort:
+        for l in args.losses_pct:
+            plan.append((f"relay 0 ms, {l:g} % loss, best effort", ("relay", 0.0, l / 100), rtf, True))
     rows = []
     t_all = time.monotonic()
     try:
-        for label, spec, run_rtf in plan:
+        for label, spec, run_rtf, best_effort in plan:
             link = None
             if spec is not None:
                 kind, d, l = spec
@@ -338,7 +346,8 @@ def main(argv=None) -> int:
                 link.setup()
             try:
                 print(f"netns_experiment: {label} ...", flush=True)
-                row = run_once(label, args, link, logs, args.domain, x_star, run_rtf)
+                row = run_once(label, args, link, logs, args.domain, x_star, run_rtf, best_effort)
+                row["best_effort"] = best_effort
                 row["real_time_factor"] = run_rtf
                 row["delay_sim_ms"] = (link.delay_ms * run_rtf) if link is not None else 0.0
             finally:
@@ -371,11 +380,9 @@ def main(argv=None) -> int:
                     "gains": os.path.relpath(args.gains, REPO), "period": args.period, "real_time_factor": rtf,
                     "perturb_deg_s": args.perturb_deg_s, "perturb_component": args.perturb_component},
            "runs": rows, "markdown": table}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=1))
-    print(f"netns_experiment: wrote {args.json}")
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
+    from results_io import write_results
+
+    write_results("netns_experiment", doc, args.json, args.markdown, table)
     return 0
 
 

@@ -486,7 +486,7 @@ def main(argv=None) -> int:
     if linear:
         print("\nlinearized two-step map (nominal model, continuous control): "
               + "; ".join(f"{k}: rho(A) = {v['rho']:.3f}, max_k ||A^k||_2 = {_f(v['max_transient_gain'], '.1f')}" for k, v in linear.items()))
-    print(f"\nrobustness: {len(walks)} walks in {wall:.0f} s wall ({sum(w['wall_s'] for w in walks):.0f} s of simulation "
+    print(f"\nrobustness: {len(walks)} walks in {wall:.0f} s wall ({sum(w['wall_s'] for w in walks):.0f} s of worker time, summed over the walks, "
           f"on {args.workers} processes)")
     meta = {
         "command": " ".join([sys.executable.split("/")[-1], "bench/robustness.py", *(argv if argv is not None else sys.argv[1:])]),
@@ -512,12 +512,10 @@ def main(argv=None) -> int:
     }
     doc = {"meta": meta, "conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
            "summary": rows, "walks": walks, "markdown": tables}
-    path = Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1))
-    print(f"robustness: wrote {path}")
-    if args.markdown:
-        Path(args.markdown).write_text(tables + "\n")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from results_io import write_results
+
+    write_results("robustness", doc, args.json, args.markdown, tables)
     return 0
 
 
