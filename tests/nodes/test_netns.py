@@ -80,7 +80,9 @@ def test_a_child_runs_in_the_namespace_and_stops_like_any_other(netns, tmp_path)
     with pytest.raises(ValueError, match="given twice"):
         netns_assignments([f"prosthesis_controller={netns}", f"prosthesis_controller={netns}"])
     log = tmp_path / "child.log"
-    code = "import os, time; print(os.readlink('/proc/self/ns/net'), flush=True); time.sleep(60)"
+    # SIGINT handler set explicitly: a child of a shell's background job inherits SIGINT ignored
+    code = ("import os, signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "print(os.readlink('/proc/self/ns/net'), flush=True); time.sleep(60)")
     with ProcessGroup(grace=2.0) as group:
         child = group.start("probe", [sys.executable, "-c", code], log_path=str(log), netns=netns)
         deadline = time.monotonic() + 10
