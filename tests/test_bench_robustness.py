@@ -96,3 +96,32 @@ def test_tables(rb):
     md = rb.markdown_tables(rows, 50, 2)
     assert "| nominal | continuous | 2/2 | 50 | 0.30 / 0.30 | **2** (fell) |" in md
     assert "| latency 5 ms (both) | ZOH 1000 Hz |" in md
+
+
+@pytest.fixture(scope="module")
+def pr():
+    spec = importlib.util.spec_from_file_location("bench_plot_robustness", REPO / "bench" / "plot_robustness.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_plot_robustness_names_a_missing_or_foreign_file(pr, tmp_path):
+    with pytest.raises(pr.ResultsFileError, match="no such file; run `python bench/robustness.py`"):
+        pr.load(str(tmp_path / "none.json"))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"meta": {}}')
+    with pytest.raises(pr.ResultsFileError, match="no 'conditions' entry"):
+        pr.load(str(bad))
+    assert pr.main(["--json", str(tmp_path / "none.json")]) == 2
+
+
+def test_plot_robustness_steps_matrix_places_every_walk(pr):
+    conditions = [{"name": "nominal", "label": "nominal"}, {"name": "x", "label": "x"}]
+    walks = [{"condition": n, "gains": "tuned", "reading": "a", "component": c, "amplitude_deg_s": a, "steps": 10 * i + c}
+             for i, n in enumerate(("nominal", "x")) for c in range(9) for a in (-2.0, 2.0)]
+    walks += [{"condition": "x", "gains": "tuned", "reading": "c", "component": None, "amplitude_deg_s": 0.0, "steps": 50}]
+    m, rows, cols = pr.steps_matrix({"conditions": conditions, "walks": walks}, "tuned")
+    assert rows == ["nominal", "x"] and len(cols) == 19 and cols[-1] == ("c", None, 0.0)
+    assert m[1, cols.index(("a", 4, 2.0))] == 14 and m[1, -1] == 50 and np.isnan(m[0, -1])
