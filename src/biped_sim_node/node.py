@@ -16,6 +16,8 @@ Modes (parameter ``mode``):
     tick k starts at wall time ``start + k * control_period / real_time_factor``: publish tick k, take
     the latest command of each controller (zero torque until the first one arrives), integrate. The age
     of the applied commands (tick time minus command stamp, in sim time) is reported as percentiles.
+    Before the clock starts, tick 0 is published and both controllers' commands for it are awaited
+    (a handshake that proves both directions of every link; ``startup_timeout``).
     ``real_time_factor`` (sim seconds per wall second, default 1) below 1 paces the loop slower than
     the wall clock, for a machine that cannot hold the control rate (a tick here costs ~1 ms of
     publishing and integration on one core): the controllers then have ``control_period /
@@ -111,6 +113,8 @@ SETTLE_TIME = 0.2
 LINGER = 0.1
 #: Realtime mode: at most this many pending callbacks are processed between two ticks.
 MAX_DRAIN = 8
+#: Realtime handshake: republish tick 0 after this many wall seconds without both answers.
+HANDSHAKE_REPUBLISH = 0.5
 #: Upper bound of ``real_time_factor`` (sim s per wall s): faster than this is lockstep's job.
 MAX_REAL_TIME_FACTOR = 100.0
 
@@ -364,9 +368,10 @@ class BipedSimNode(Node):
             self._publish_tick()
         self.tick_compute.add(time.perf_counter() - t0)
 
-    def _realtime_tick(self) -> None:
+    def _realtime_tick(self, publish: bool = True) -> None:
         t0 = time.perf_counter()
-        self._publish_tick()
+        if publish:
+            self._publish_tick()
         tick_ns = self.tick * self.period_ns
         torques = {}
         for sub in SUBSYSTEMS:
@@ -422,6 +427,36 @@ class BipedSimNode(Node):
             )
         graph.wait_until(lambda: False, spin_once, SETTLE_TIME)
 
+    def _realtime_handshake(self, spin_once) -> None:
+        """Realtime mode, before the clock starts: publish tick 0 and wait for both controllers'
+        commands stamped tick 0.
+
+        Matching is checked from the simulator's side only (its writers see the readers), but a
+        reader accepts samples only from writers *it* has matched, and over a lossy link that can take
+        seconds longer (at 20 % loss the prosthesis saw 22 of the first 542 ticks). A command that
+        answers tick 0 proves both directions, so no tick runs on the zero torque of a missing command.
+
+        Raises
+        ------
+        StartupTimeout
+            If a controller does not answer tick 0 within ``startup_timeout`` (naming it).
+        """
+        self._publish_tick()
+        t_pub = time.monotonic()
+        deadline = t_pub + self.startup_timeout
+        while any(c is None for c in self._commands.values()):
+            now = time.monotonic()
+            if now > deadline:
+                silent = [NODE_OF_SUBSYSTEM[s.name] for s in SUBSYSTEMS if self._commands[s.name] is None]
+                raise StartupTimeout(
+                    f"realtime start: no command for tick 0 from {', '.join(silent)} within {self.startup_timeout:g} s "
+                    "(the graph was matched; is its link dropping everything?)"
+                )
+            if now - t_pub > HANDSHAKE_REPUBLISH:  # tick 0 itself may have been lost (best effort)
+                self._publish_tick()
+                t_pub = now
+            spin_once(0.01)
+
     def _drain(self, spin_once) -> None:
         """Process the commands that arrived during a tick, without waiting (realtime mode: a tick
         that overruns its period would otherwise never give the commands a turn)."""
@@ -474,8 +509,10 @@ class BipedSimNode(Node):
                         self.reason = self._silent_nodes_message()
                         raise LockstepTimeout(self.reason)
             else:
+                self._realtime_handshake(spin_once)
                 start = time.perf_counter()
                 wall_period = self.dt / self.real_time_factor
+                first = True
                 while not self.status:
                     deadline = start + self.tick * wall_period
                     now = time.perf_counter()
@@ -484,7 +521,8 @@ class BipedSimNode(Node):
                         continue
                     if now - deadline > wall_period:
                         self.late_ticks += 1
-                    self._realtime_tick()
+                    self._realtime_tick(publish=not first)  # tick 0 went out in the handshake
+                    first = False
                     self._drain(spin_once)
             if self.status:
                 self._pubs[BIPED_STATE.name].publish(

@@ -213,6 +213,7 @@ def test_realtime_mode_reports_command_ages(ros_env, tmp_path):
     for sub in ("human", "prosthesis"):
         ages = s.command_age_ms[sub]
         assert ages["n"] + s.ticks_without_command[sub] == s.ticks
+        assert s.ticks_without_command[sub] == 0  # the handshake: both answered tick 0 before the clock started
         assert ages["p50"] >= 1.0 - 1e-9  # a command answers an earlier tick: at least one period old
     assert "command age: p50" in run.stdout
 
