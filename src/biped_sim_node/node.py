@@ -114,7 +114,7 @@ LINGER = 0.1
 #: Realtime mode: at most this many pending callbacks are processed between two ticks.
 MAX_DRAIN = 8
 #: Realtime handshake: republish tick 0 after this many wall seconds without both answers.
-HANDSHAKE_REPUBLISH = 0.5
+HANDSHAKE_REPUBLISH = 0.2
 #: Upper bound of ``real_time_factor`` (sim s per wall s): faster than this is lockstep's job.
 MAX_REAL_TIME_FACTOR = 100.0
 
@@ -302,6 +302,17 @@ class BipedSimNode(Node):
             if all(c is not None for c in self._commands.values()):
                 self._lockstep_step()
         else:
+            if stamp > tick_ns:
+                # No tick after tick_ns has been published, so this answers none: a controller's
+                # stale-input (safe) command, stamped by extrapolating the wall clock while the simulator
+                # runs slower than real time (real_time_factor < 1, a lagging loop, the start handshake).
+                # It is still the controller's current command: taken as its answer to the newest tick,
+                # so that it cannot shadow the answers to the ticks that follow.
+                self.get_logger().warning(
+                    f"{COMMAND_TOPIC[subsystem.name].name} stamped {stamp} ns, after the newest tick ({tick_ns} ns): "
+                    "taken as the answer to the newest tick", throttle_duration_sec=1.0,
+                )
+                stamp = tick_ns
             latest = self._commands[subsystem.name]
             if latest is None or stamp > latest[0]:
                 self._commands[subsystem.name] = (stamp, u)
@@ -452,7 +463,9 @@ class BipedSimNode(Node):
                     f"realtime start: no command for tick 0 from {', '.join(silent)} within {self.startup_timeout:g} s "
                     "(the graph was matched; is its link dropping everything?)"
                 )
-            if now - t_pub > HANDSHAKE_REPUBLISH:  # tick 0 itself may have been lost (best effort)
+            # tick 0 itself may have been lost (best effort); republishing also keeps the controllers'
+            # inputs from going stale (input_timeout, 0.5 s by default) while we wait
+            if now - t_pub > HANDSHAKE_REPUBLISH:
                 self._publish_tick()
                 t_pub = now
             spin_once(0.01)

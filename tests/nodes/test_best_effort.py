@@ -56,3 +56,26 @@ def test_controller_sensor_subscriptions(ros_context, best_effort):
         assert len(rel) == 4 and set(rel.values()) == {want}, rel
     finally:
         node.destroy_node()
+
+
+def test_realtime_simulator_takes_a_future_stamped_command_as_the_answer_to_its_newest_tick(ros_context):
+    """A command can only answer a tick that was published. One stamped later (a controller's stale-input
+    command, extrapolated from the wall clock while the simulator ran slower) is the controller's current
+    command, so it is applied, but as the answer to the newest tick: it must not shadow later answers."""
+    import numpy as np
+
+    from biped_core.layout import HUMAN
+    from biped_ros.conversions import effort_command_to_msg
+    from biped_sim_node.node import BipedSimNode
+
+    node = BipedSimNode(context=ros_context, parameter_overrides=[Parameter("mode", value="realtime")])
+    try:
+        period = node.period_ns
+        node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.ones(3), stamp_ns=400 * period, frame_id="stale"))
+        assert node._commands["human"][0] == 0 and np.array_equal(node._commands["human"][1], np.ones(3))
+        node.tick = 1  # tick 1 published: its answer replaces the stale one
+        node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.full(3, 2.0), stamp_ns=period))
+        assert node._commands["human"][0] == period and np.array_equal(node._commands["human"][1], np.full(3, 2.0))
+        assert node.rejected == 0
+    finally:
+        node.destroy_node()
