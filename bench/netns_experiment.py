@@ -193,7 +193,9 @@ def section_metrics(summary: dict, x_star: np.ndarray) -> dict:
     from biped_core.perturbations import stride_differences
     from biped_core.stride_analysis import fit_contraction
 
-    x0 = np.asarray(summary["initial_state"], float)
+    from biped_ros.summary import RunSummary
+
+    x0 = RunSummary(**summary).start_state  # the perturbed start, not the reference x*
     states = [x0] + [np.asarray(i["x_plus"], float) for i in summary["impacts"] if i["stance"] == "left"]
     states = np.array(states)
     d = np.linalg.norm(states - x_star, axis=1)

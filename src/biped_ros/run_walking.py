@@ -393,8 +393,12 @@ def check_arguments(args) -> None:
     :func:`controller_parameter_sections`)."""
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    if not (0.0 < args.real_time_factor <= 100.0):
-        raise ValueError(f"--real-time-factor must be in (0, 100] sim s per wall s, got {args.real_time_factor}")
+    from .stamps import check_real_time_factor
+
+    try:
+        check_real_time_factor(args.real_time_factor)
+    except ValueError as err:
+        raise ValueError(f"--real-time-factor: {err}") from None
     if args.best_effort and args.mode != "realtime":
         raise ValueError("--best-effort needs --mode realtime (lockstep waits for every message; a lost one would stall the run)")
     if args.real_time_factor != 1.0 and args.mode != "realtime":

@@ -9,6 +9,24 @@ separately and is what the dynamics sees.
 from __future__ import annotations
 
 NS_PER_S = 1_000_000_000
+#: Upper bound of the realtime simulator's ``real_time_factor`` (sim s per wall s): faster is lockstep's job.
+MAX_REAL_TIME_FACTOR = 100.0
+
+
+def check_real_time_factor(value: float) -> float:
+    """``value`` as the sim seconds per wall second of a paced realtime run.
+
+    Raises
+    ------
+    ValueError
+        Unless it is a finite number in (0, :data:`MAX_REAL_TIME_FACTOR`].
+    """
+    r = float(value)
+    if not (r == r and 0.0 < r <= MAX_REAL_TIME_FACTOR):
+        raise ValueError(
+            f"real time factor must be in (0, {MAX_REAL_TIME_FACTOR:g}] sim s per wall s (1: realtime, 0.25: four times slower), got {value!r}"
+        )
+    return r
 
 
 def period_ns(period_s: float) -> int:

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from biped_core.layout import COORDINATE_NAMES, Stance, mirror_x
+from biped_core.layout import COORDINATE_NAMES, NQ, Stance, mirror_x
 
 #: Run statuses.
 COMPLETED = "completed"
@@ -130,6 +130,15 @@ class RunSummary:
             deviation_from(self.initial_state, stance0, imp["x_plus"], Stance[imp["stance"].upper()].other)
             for imp in self.impacts
         ]
+
+    @property
+    def start_state(self) -> np.ndarray:
+        """(18,) the state the run started from: ``initial_state`` with ``perturbation_deg_s`` (deg/s)
+        added to its rates."""
+        x = np.array(self.initial_state, dtype=float)
+        if self.perturbation_deg_s:
+            x[NQ:] += np.deg2rad(np.asarray(self.perturbation_deg_s, dtype=float))
+        return x
 
     @property
     def impact_states(self) -> np.ndarray:

@@ -80,7 +80,7 @@ from biped_ros.conversions import (
 from biped_ros.markers import RobotMarkers
 from biped_ros.sensors import ImuNoise, sense
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
-from biped_ros.stamps import clock_msg, period_ns, seconds
+from biped_ros.stamps import check_real_time_factor, clock_msg, period_ns, seconds
 from biped_ros.stats import Timings
 from biped_ros.summary import COMPLETED, FELL, INTERRUPTED, TIMEOUT, RunSummary, deviation_from
 from biped_ros.topics import (
@@ -115,8 +115,6 @@ LINGER = 0.1
 MAX_DRAIN = 8
 #: Realtime handshake: republish tick 0 after this many wall seconds without both answers.
 HANDSHAKE_REPUBLISH = 0.2
-#: Upper bound of ``real_time_factor`` (sim s per wall s): faster than this is lockstep's job.
-MAX_REAL_TIME_FACTOR = 100.0
 
 
 class StartupTimeout(RuntimeError):
@@ -160,12 +158,10 @@ class BipedSimNode(Node):
             self.period_ns = period_ns(self.dt)
         except ValueError as err:
             raise ParameterError(str(err)) from None
-        self.real_time_factor = float(p["real_time_factor"])
-        if not (np.isfinite(self.real_time_factor) and 0.0 < self.real_time_factor <= MAX_REAL_TIME_FACTOR):
-            raise ParameterError(
-                f"real_time_factor must be in (0, {MAX_REAL_TIME_FACTOR:g}] sim seconds per wall second "
-                f"(1: realtime, 0.25: four times slower), got {self.real_time_factor!r}"
-            )
+        try:
+            self.real_time_factor = check_real_time_factor(p["real_time_factor"])
+        except ValueError as err:
+            raise ParameterError(f"real_time_factor: {err}") from None
         self.best_effort_commands = p["best_effort_commands"]
         if not isinstance(self.best_effort_commands, bool):
             raise ParameterError(f"best_effort_commands = {self.best_effort_commands!r} must be true or false")

@@ -126,8 +126,12 @@ def test_lockstep_run_reproduces_the_offline_loop_sample_by_sample(lockstep_run,
     """(b) /biped/state of every tick equals the offline sense -> measurement -> command -> advance loop."""
     s = lockstep_run["summary"]
     assert s.status == "completed" and s.steps_walked == STEPS, lockstep_run["sim_log"]
-    x0 = np.asarray(s.initial_state).copy()
-    x0[NQ:] += np.deg2rad(PERTURB_DEG_S)
+    x0 = s.start_state
+    # the summary's start state is the one the simulator published at tick 0 (x* plus the perturbation)
+    np.testing.assert_array_equal(lockstep_run["samples"][0][0], x0)
+    ref0 = np.asarray(s.initial_state).copy()
+    ref0[NQ:] += np.deg2rad(PERTURB_DEG_S)
+    np.testing.assert_array_equal(x0, ref0)
     xs, impacts, reason = offline_lockstep(model, x0, Stance.RIGHT, *default_controllers(), steps=STEPS)
     assert reason == ""
     n = len(xs)
@@ -147,9 +151,7 @@ def test_lockstep_impact_states_match_simulate_sampled(lockstep_run, model):
     """The requirement on the simulator: the post-impact states equal the core's simulate_sampled with
     the same sampled controllers to 1e-9."""
     s = lockstep_run["summary"]
-    x0 = np.asarray(s.initial_state).copy()
-    x0[NQ:] += np.deg2rad(PERTURB_DEG_S)
-    ref = simulate_sampled(model, x0, sampled_controller(model, *default_controllers()), STEPS, dt=s.control_period)
+    ref = simulate_sampled(model, s.start_state, sampled_controller(model, *default_controllers()), STEPS, dt=s.control_period)
     assert ref.n_steps == s.steps_walked == STEPS
     np.testing.assert_allclose(s.impact_states, ref.impact_states, rtol=0, atol=TOL)
     assert s.final_deviation is not None and np.isfinite(s.final_deviation)

@@ -137,8 +137,8 @@ def test_simulator_publishes_markers_at_its_rate_stamped_with_sim_time(ros_conte
 @pytest.mark.parametrize(
     "params, match",
     [({"markers_rate": -1.0}, "markers_rate must be >= 0"), ({"markers_trace_length": 1}, "markers_trace_length must be >= 2"),
-     ({"real_time_factor": 0.0}, "real_time_factor must be in"), ({"real_time_factor": float("nan")}, "real_time_factor must be in"),
-     ({"real_time_factor": 1e3}, "real_time_factor must be in")],
+     ({"real_time_factor": 0.0}, "real_time_factor: real time factor must be in"), ({"real_time_factor": float("nan")}, "real_time_factor: real time factor must be in"),
+     ({"real_time_factor": 1e3}, "real_time_factor: real time factor must be in")],
 )
 def test_bad_simulator_parameters_are_rejected(sim_node, params, match):
     with pytest.raises(ParameterError, match=match):
