@@ -1,0 +1,199 @@
+"""When can the tuner still save a walk that starts on the initial gains? The ``--tune-after N`` demo, offline.
+
+The lockstep graph is reproduced by the sampled loop (zero-order hold, 1 kHz, the same core calls; the
+graph tests check 1e-9 on the impact states): the walk starts on the initial gains xi0 and the tuned
+gains take over at the impact that ends step N, as the controller nodes apply staged gains. For each
+start (the exact x*, and x* with the paper's -2 deg/s on the torso roll rate) and each N it prints the
+deviation ||x+ - x*|| (2-norm, mirrored) at the hand-over, the steps walked, the final deviation, and
+whether the walk converged: completed and ending below ``FLOOR_FACTOR`` times the tuned gains' own
+floor (the same walk from x* with the tuned gains from the start, same period).
+
+It also prints the spectral radius of the Poincare map for a family of "physically intuitive" initial
+output matrices (what each controller regulates), to show how unstable an intuitive start is on this
+model (the paper's xi0: rho 1.7253 on its model; ours: 19.35).
+
+    python bench/handover.py [--steps 30] [--max-n 6] [--periods-ms 1] [--no-scan] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+#: A walk "converged" when its last right-stance section deviation is below this multiple of the tuned
+#: gains' own floor from x* (the sampled loop's O(dt) offset, 1.26e-2 at 1 ms): 2x leaves room for the
+#: slow tail of the transient without counting a walk that still drifts.
+FLOOR_FACTOR = 2.0
+
+
+class SwitchingController:
+    """``u = f(t, x, stance)`` that uses ``first`` until the N-th stance change, then ``second``.
+
+    The stance change is seen at the first sample after the impact, exactly when a controller node
+    applies gains staged during the step (``apply at the next impact``).
+    """
+
+    def __init__(self, first, second, n_switch: int | None):
+        self.first, self.second, self.n_switch = first, second, n_switch
+        self.changes, self.last = 0, None
+        self.active = first
+
+    def __call__(self, t, x, stance):
+        if self.last is not None and stance != self.last:
+            self.changes += 1
+            if self.n_switch is not None and self.changes == self.n_switch:
+                self.active = self.second
+        self.last = stance
+        return self.active(t, x, stance)
+
+
+def right_section_deviation(res, x_star) -> float:
+    """||x+ - x*|| at the last return to right stance (the Poincare section), NaN if none."""
+    from biped_core.layout import Stance
+
+    ds = [np.linalg.norm(s.x_plus - x_star) for s in res.steps if Stance(s.stance) is Stance.LEFT]
+    return float(ds[-1]) if ds else float("nan")
+
+
+def run(model, gait, ctl0, ctl1, x0, n_switch, steps, dt) -> dict:
+    from biped_core.layout import mirror_x
+    from biped_core.simulate import simulate_sampled
+
+    res = simulate_sampled(model, x0, SwitchingController(ctl0, ctl1, n_switch), steps, dt=dt, raise_on_fall=False)
+
+    def dev(step):  # distance from the orbit point of the stance that the impact starts
+        x_ref = gait.x_star if step.index % 2 == 1 else mirror_x(gait.x_star)
+        return float(np.linalg.norm(step.x_plus - x_ref))
+
+    at_switch = dev(res.steps[n_switch - 1]) if n_switch is not None and len(res.steps) >= n_switch else float("nan")
+    return {
+        "n_switch": n_switch,
+        "steps": res.n_steps,
+        "status": res.status,
+        "reason": res.reason,
+        "deviation_at_switch": at_switch,
+        "final_deviation": right_section_deviation(res, gait.x_star),
+        "per_step": [dev(s) for s in res.steps],
+    }
+
+
+def intuitive_scan(lin) -> list[tuple[float, str]]:
+    """rho(A(xi0)) for combinations of intuitive output choices; sorted, smallest first."""
+    from biped_core.gains import LocalGains, StanceGains, xi_from_gains
+    from biped_core.layout import N_PSI
+    from biped_core.poincare import jacobian
+
+    def human(kind):
+        # rows of H_1 over (torso yaw, roll, pitch, right hip roll, hip pitch, knee): roll, pitch, knee outputs
+        H = np.zeros((3, 6))
+        H[2, 5] = 1.0
+        if kind == "joints":  # the right leg's own joint angles (the shipped xi0)
+            H[0, 3] = H[1, 4] = 1.0
+        elif kind == "torso":  # torso roll and pitch (the stance hip keeps the trunk upright)
+            H[0, 1] = H[1, 2] = 1.0
+        elif kind == "thigh":  # absolute thigh roll and pitch (torso + hip)
+            H[0, 1] = H[0, 3] = H[1, 2] = H[1, 4] = 1.0
+        elif kind == "torso-roll":  # torso roll, hip pitch
+            H[0, 1] = H[1, 4] = 1.0
+        elif kind == "thigh-roll":  # absolute thigh roll, hip pitch
+            H[0, 1] = H[0, 3] = H[1, 4] = 1.0
+        return H
+
+    def prosthesis(kind):
+        H, Hh = np.eye(3), np.zeros((3, N_PSI))
+        if kind == "thigh-roll":  # absolute thigh roll from the left thigh IMU instead of the hip roll joint
+            H[0, 0], Hh[0, 0] = 0.0, 1.0
+        return H, Hh
+
+    z = np.zeros((3, 0))
+    out = []
+    hk, pk = ("joints", "torso", "thigh", "torso-roll", "thigh-roll"), ("joints", "thigh-roll")
+    for hs, hw, ps, pw in itertools.product(hk, hk, pk, pk):
+        hum = LocalGains("human", StanceGains(human(hs), z), StanceGains(human(hw), z), 900.0, 60.0)
+        pro = LocalGains("prosthesis", StanceGains(*prosthesis(ps)), StanceGains(*prosthesis(pw)), 900.0, 60.0)
+        try:
+            rho = jacobian(lin, xi_from_gains(hum, pro)).spectral_radius
+        except (ValueError, np.linalg.LinAlgError):  # a singular decoupling matrix along the orbit
+            continue
+        out.append((float(rho), f"human {hs} (own stance) / {hw} (own swing); prosthesis {ps} / {pw}"))
+    return sorted(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/handover.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--max-n", type=int, default=6, help="hand over after steps 1..N (6)")
+    ap.add_argument("--periods-ms", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--gains", default=str(REPO / "ros2_ws" / "config" / "tuned.yaml"))
+    ap.add_argument("--no-scan", action="store_true", help="skip the scan of intuitive initial outputs")
+    ap.add_argument("--json", type=Path, help="write every row here")
+    args = ap.parse_args(argv)
+
+    from biped_core.closed_loop import decentralized_controller
+    from biped_core.gains import initial_gains
+    from biped_core.gains_io import load_gains_yaml
+    from biped_core.gait import Gait
+    from biped_core.layout import COORDINATE_NAMES, NQ
+    from biped_core.model import build_model
+
+    model, gait = build_model(), Gait.load()
+    ctl0 = decentralized_controller(model, gait, *initial_gains())
+    ctl1 = decentralized_controller(model, gait, *load_gains_yaml(args.gains))
+    starts = {"x*": gait.x_star.copy()}
+    xp = gait.x_star.copy()
+    xp[NQ + COORDINATE_NAMES.index("torso_roll")] += np.radians(-2.0)
+    starts["x* -2 deg/s d torso_roll"] = xp
+    out = {"rows": [], "floor": {}, "floor_factor": FLOOR_FACTOR}
+    for p in args.periods_ms:
+        dt = p / 1e3
+        t0 = time.perf_counter()
+        ref = run(model, gait, ctl1, ctl1, gait.x_star, None, args.steps, dt)
+        floor = ref["final_deviation"]
+        out["floor"][p] = floor
+        print(f"handover, ZOH {p:g} ms, {args.steps} steps: tuned gains from x* end at {floor:.3g} (the floor; "
+              f"converged = below {FLOOR_FACTOR:g}x that; {time.perf_counter() - t0:.0f} s)", flush=True)
+        for label, x0 in starts.items():
+            alone = None
+            for n in [None, *range(1, args.max_n + 1)]:
+                if alone is not None and alone["status"] != "completed" and n > alone["steps"]:
+                    print(f"  {label:<26s} (no hand-over after step {n} or later: the initial gains fall in step {alone['steps'] + 1})")
+                    break
+                t0 = time.perf_counter()
+                r = run(model, gait, ctl0, ctl1, x0, n, args.steps, dt)
+                alone = r if n is None else alone
+                r["converged"] = bool(r["status"] == "completed" and r["final_deviation"] < FLOOR_FACTOR * floor)
+                r.update(start=label, period_ms=p)
+                out["rows"].append(r)
+                what = "initial gains only" if n is None else f"tuned after step {n}"
+                at = "" if n is None else f"deviation at the hand-over {r['deviation_at_switch']:.3g}; "
+                end = (f"walked {r['steps']} of {args.steps}, final {r['final_deviation']:.3g}" if r["status"] == "completed"
+                       else f"fell in step {r['steps'] + 1} ({r['reason']})")
+                print(f"  {label:<26s} {what:<20s} {at}{end} -> {'CONVERGED' if r['converged'] else 'no'} "
+                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    if not args.no_scan:
+        from biped_core.poincare import linearize_orbit
+
+        t0 = time.perf_counter()
+        scan = intuitive_scan(linearize_orbit(model, gait))
+        out["scan"] = [{"rho": r, "outputs": s} for r, s in scan]
+        print(f"\nrho(A(xi0)) of {len(scan)} intuitive initial output choices ({time.perf_counter() - t0:.0f} s), smallest first:")
+        for r, s in scan[:5]:
+            print(f"  {r:8.4g}  {s}")
+        shipped = [r for r, s in scan if s.startswith("human joints (own stance) / joints") and s.endswith("prosthesis joints / joints")]
+        print(f"  ... largest {scan[-1][0]:.4g}; the shipped xi0 (human joints / joints, prosthesis joints / joints): "
+              f"{shipped[0] if shipped else float('nan'):.4g}")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
