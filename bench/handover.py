@@ -10,7 +10,7 @@ floor (the same walk from x* with the tuned gains from the start, same period).
 
 It also prints the spectral radius of the Poincare map for a family of "physically intuitive" initial
 output matrices (what each controller regulates), to show how unstable an intuitive start is on this
-model (the paper's xi0: rho 1.7253 on its model; ours: 19.35).
+model (the paper's xi0: rho 1.7253 on its model; the shipped xi0: 3.89).
 
     python bench/handover.py [--steps 30] [--max-n 6] [--periods-ms 1] [--no-scan] [--json FILE]
 """
@@ -186,9 +186,11 @@ def main(argv=None) -> int:
         print(f"\nrho(A(xi0)) of {len(scan)} intuitive initial output choices ({time.perf_counter() - t0:.0f} s), smallest first:")
         for r, s in scan[:5]:
             print(f"  {r:8.4g}  {s}")
-        shipped = [r for r, s in scan if s.startswith("human joints (own stance) / joints") and s.endswith("prosthesis joints / joints")]
-        print(f"  ... largest {scan[-1][0]:.4g}; the shipped xi0 (human joints / joints, prosthesis joints / joints): "
-              f"{shipped[0] if shipped else float('nan'):.4g}")
+        pick = {r_s[1]: r_s[0] for r_s in scan}
+        shipped = pick["human torso (own stance) / thigh (own swing); prosthesis joints / joints"]
+        joints = pick["human joints (own stance) / joints (own swing); prosthesis joints / joints"]
+        print(f"  ... largest {scan[-1][0]:.4g}; the shipped xi0 (human torso / thigh, prosthesis joints): {shipped:.4g}; "
+              f"both tracking their own joints: {joints:.4g}")
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
         print(f"wrote {args.json}")

@@ -181,14 +181,23 @@ def gains_from_xi(xi, *, k0: float = 900.0, k1: float = 60.0) -> tuple[LocalGain
 
 
 def initial_gains(*, k0: float = 900.0, k1: float = 60.0) -> tuple[LocalGains, LocalGains]:
-    """xi0 "from physical intuition": each controller tracks its own actuated joints.
+    """xi0 "from physical intuition", the usual virtual-constraint choice for a 3D walker.
 
-    H_1 = [0 | I] (torso columns zero: the human regulates its right-leg joints), H_2 = I, Hhat_2 = 0.
+    Human, own stance (right stance): the stance hip keeps the trunk upright -- torso roll and pitch
+    and the right knee (rows of H_1 over torso yaw, roll, pitch, right hip roll, hip pitch, knee:
+    e_roll, e_pitch, e_knee). Own swing (left stance): the swing thigh is placed in space -- absolute
+    thigh roll (torso roll + hip roll), absolute thigh pitch (torso pitch + hip pitch) and the knee.
+    Prosthesis: its own joint angles in both phases, H_2 = I, Hhat_2 = 0 (a prosthesis has no trunk
+    sensor). rho(A(xi0)) = 3.89 on the shipped gait (a complex dominant pair, as the paper's
+    1.7253 is); the earlier choice, both controllers tracking their own joints, had 19.35
+    (``python bench/handover.py`` scans 100 such choices).
     """
-    H1 = np.hstack([np.zeros((3, 3)), np.eye(3)])
-    hum = StanceGains(H1, np.zeros((3, 0)))
+    stance = np.zeros((3, 6))
+    stance[0, 1] = stance[1, 2] = stance[2, 5] = 1.0
+    swing = stance.copy()
+    swing[0, 3] = swing[1, 4] = 1.0
     pro = StanceGains(np.eye(3), np.zeros((3, N_PSI)))
     return (
-        LocalGains("human", hum, hum, k0, k1),
+        LocalGains("human", StanceGains(stance, np.zeros((3, 0))), StanceGains(swing, np.zeros((3, 0))), k0, k1),
         LocalGains("prosthesis", pro, pro, k0, k1),
     )

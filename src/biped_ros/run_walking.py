@@ -41,7 +41,10 @@ The paper's test starts at the orbit's fixed point x* with "-2 deg/s in the velo
 readings: (a) one velocity component at a time, (b) all nine at once. ``--perturb-component NAME``
 (default ``torso_roll``) is reading (a) for the rate of coordinate NAME (:data:`biped_core.layout.COORDINATE_NAMES`),
 ``all`` is reading (b); ``--perturb-deg-s`` is the amplitude (default -2; 0: start exactly at x*). With the
-tuned gains (a) converges for every component and (b) does not (``biped_core.verification``).
+tuned gains both converge (``biped_core.verification``). With ``--tune-after`` the default amplitude is 0:
+the hand-over demo starts at x*, and the sampled loop's own offset from x* is the disturbance that the
+unstable xi0 amplifies until the tuned gains take over. From -2 deg/s no hand-over converges (the
+initial gains' first step already carries the state out of the tuned basin; ``python bench/handover.py``).
 
 Parameter files
 ---------------
@@ -73,6 +76,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import random
 import signal
@@ -109,6 +113,8 @@ REPO = Path(__file__).resolve().parents[2]
 GAIN_FILES = {"tuned": REPO / "ros2_ws" / "config" / "tuned.yaml", "initial": None}
 #: ``--perturb-component`` default: reading (a) of the paper's test on the torso roll rate.
 DEFAULT_PERTURB_COMPONENT = "torso_roll"
+#: The paper's perturbation (deg/s); ``--tune-after`` runs default to 0 (see the module docstring).
+DEFAULT_PERTURB_DEG_S = -2.0
 #: ``--startup-timeout`` default, s, and with ``--tune-live`` (the simulator waits for the BMI).
 STARTUP_TIMEOUT = 60.0
 STARTUP_TIMEOUT_TUNE_LIVE = 3600.0
@@ -233,8 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--gait", metavar="FILE", help="gait file for the controllers (their gait_file parameter)")
     p.add_argument(
-        "--perturb-deg-s", type=float, default=-2.0,
-        help="amplitude of the initial velocity perturbation at x*, deg/s (-2: the paper's test; 0: none)",
+        "--perturb-deg-s", type=float, default=None,
+        help=f"amplitude of the initial velocity perturbation at x*, deg/s (default {DEFAULT_PERTURB_DEG_S:g}, the paper's "
+        "test; 0 with --tune-after, whose demo starts at x*; 0: none)",
     )  # fmt: skip
     p.add_argument(
         "--perturb-component", default=DEFAULT_PERTURB_COMPONENT, choices=(*COORDINATE_NAMES, "all"), metavar="NAME|all",
@@ -247,7 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--tune-after", type=int, metavar="N",
         help="start the BMI tuner node, which pushes the tuned gains to both controllers once step N has begun; "
         "they apply them at the impact that ends step N (use with --gains initial or FILE; e.g. --gains initial "
-        "--tune-after 3 --perturb-deg-s 0: from -2 deg/s the initial gains fall in step 2, before any tuner can help)",
+        "--tune-after 5). The start is then x* unless --perturb-deg-s is given: from -2 deg/s the state after "
+        "one step of the initial gains is already outside the tuned gains' basin",
     )  # fmt: skip
     p.add_argument(
         "--tune-live", action="store_true",
@@ -405,6 +413,10 @@ def check_arguments(args) -> None:
         raise ValueError("--real-time-factor paces the realtime mode; add --mode realtime (lockstep runs as fast as the graph answers)")
     if args.gains not in GAIN_FILES and not os.path.isfile(args.gains):
         raise ValueError(f"--gains {args.gains!r}: no such parameter file (or use 'tuned' or 'initial')")
+    if args.perturb_deg_s is None:
+        args.perturb_deg_s = 0.0 if args.tune_after is not None else DEFAULT_PERTURB_DEG_S
+    if not math.isfinite(args.perturb_deg_s):
+        raise ValueError(f"--perturb-deg-s must be a finite number of deg/s, got {args.perturb_deg_s}")
     if args.tune_after is not None:
         if args.tune_after < 1:
             raise ValueError(f"--tune-after must be >= 1 (the tuned gains take effect at the impact that ends step N), got {args.tune_after}")

@@ -76,21 +76,24 @@ def test_rk4_grid_is_converged(model, gait, J0):
 
 @pytest.mark.slow
 def test_perturbation_grows_at_the_predicted_rate(model, gait, J0):
-    """A tiny perturbation along the dominant eigenvector grows by |lambda| per stride."""
+    """A tiny perturbation along the dominant mode grows as the linear map predicts, stride by stride:
+    ||P^k(x* + eps v) - x*|| = eps ||A^k v|| (v: the real part of the dominant eigenvector; for xi0's
+    complex pair the norm oscillates, so the prediction, not |lambda|^k, is the reference). 5 %: the
+    nonlinear terms at eps = 1e-9 after two strides of rho ~ 4 are far smaller; the integration error
+    (rtol 1e-13) is ~1e-4 of eps."""
     w, V = np.linalg.eig(J0.A)
     k = np.argmax(np.abs(w))
-    v = np.real(V[:, k]) if abs(w[k].imag) < 1e-12 else None
-    if v is None:
-        pytest.skip("dominant eigenvalue is complex; the per-stride ratio oscillates")
+    v = np.real(V[:, k])
     v /= np.linalg.norm(v)
     ctrl = decentralized_controller(model, gait)
     eps = 1e-9
     x = gait.x_star + eps * v
     res = simulate(model, x, ctrl, 4, options=SimOptions(rtol=1e-13, atol=1e-13))
-    d1 = np.linalg.norm(res.steps[1].x_plus - gait.x_star)
-    d2 = np.linalg.norm(res.steps[3].x_plus - gait.x_star)
-    assert d1 / eps == pytest.approx(abs(w[k]), rel=0.05)
-    assert d2 / d1 == pytest.approx(abs(w[k]), rel=0.05)
+    for stride, step in ((1, 1), (2, 3)):
+        d = np.linalg.norm(res.steps[step].x_plus - gait.x_star)
+        predicted = np.linalg.norm(np.linalg.matrix_power(J0.A, stride) @ v)
+        assert predicted > 1.5  # the mode does grow (|lambda| = 3.9)
+        assert d / eps == pytest.approx(predicted, rel=0.05)
 
 
 @pytest.mark.slow

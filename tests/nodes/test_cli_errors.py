@@ -127,3 +127,19 @@ def test_set_gains_rejects_a_malformed_file_without_joining_the_graph(ros_env, t
     run = run_cli(["-m", "biped_ros.set_gains", "human_controller", str(path), "--timeout", "1"], env=ros_env)
     assert_clean_error(run, path, message)
     assert "not found" not in run.stderr  # it never looked for the node
+
+
+def test_perturbation_default_is_the_papers_except_for_the_hand_over_demo():
+    """-2 deg/s on d torso_roll by default; 0 with --tune-after unless given; NaN is refused by name."""
+    from biped_ros.run_walking import DEFAULT_PERTURB_DEG_S, build_parser, check_arguments, perturbation_vector
+
+    def checked(*argv):
+        args = build_parser().parse_args(list(argv))
+        check_arguments(args)
+        return args
+
+    assert perturbation_vector(checked()) == [0.0, DEFAULT_PERTURB_DEG_S] + [0.0] * 7
+    assert perturbation_vector(checked("--gains", "initial", "--tune-after", "5")) == [0.0] * 9
+    assert perturbation_vector(checked("--gains", "initial", "--tune-after", "5", "--perturb-deg-s", "-1")) == [0.0, -1.0] + [0.0] * 7
+    with pytest.raises(ValueError, match="--perturb-deg-s must be a finite number"):
+        checked("--perturb-deg-s", "nan")
