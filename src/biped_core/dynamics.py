@@ -71,7 +71,7 @@ def _validate(x, u=None):
 
 
 def stance_acceleration(
-    model: BipedModel, ws: Workspace, x: np.ndarray, u: np.ndarray, stance: Stance, *, validate: bool = True
+    model: BipedModel, ws: Workspace, x: np.ndarray, u: np.ndarray, stance: Stance, *, validate: bool = True, reuse: bool = False
 ) -> np.ndarray:
     """Joint accelerations ddq (9,) of the stance phase; the contact force is left in ``ws``.
 
@@ -85,6 +85,12 @@ def stance_acceleration(
         Which foot is pinned.
     validate : bool
         Check shapes and finiteness (turn off only on hot paths with trusted inputs).
+    reuse : bool
+        Memoize on ``ws``: when the previous call with ``reuse=True`` on this workspace had
+        bit-identical ``x``, ``u`` and ``stance``, return (a copy of) its result and put its contact
+        force back in ``ws`` instead of evaluating again; otherwise evaluate and remember. (The end of
+        :func:`biped_core.simulate.advance` and the next tick's :func:`biped_ros.sensors.sense` ask for
+        the same evaluation.)
 
     Returns
     -------
@@ -93,15 +99,28 @@ def stance_acceleration(
     """
     if validate:
         x, u = _validate(x, u)
+    if reuse:
+        key = (np.asarray(x, dtype=float).tobytes(), np.asarray(u, dtype=float).tobytes(), stance)
+        memo = ws.stance_memo
+        if memo is not None and memo[0] == key:
+            ws.data.lambda_c[:] = memo[2]
+            return memo[1].copy()
     q, dq = x[:NQ], x[NQ:]
-    qp = pin_q(q)
-    v = pin_velocity(model, ws, qp, dq, stance)
-    tau = np.zeros(_NB + NQ)
+    qp = ws.q_pin
+    qp[_NB:] = q
+    J = pin.computeFrameJacobian(model.pin_model, ws.data, qp, model.foot_frame[stance], _LWA)[:3]
+    v = ws.v_pin
+    v[:_NB] = -J[:, _NB:] @ dq  # the pelvis velocity that keeps the stance foot still (pin_velocity)
+    v[_NB:] = dq
+    tau = ws.tau
     tau[_NB + 3 :] = u
     a = pin.constraintDynamics(
         model.pin_model, ws.data, qp, v, tau, ws.contact_models[stance], ws.contact_datas[stance], ws.prox
     )
-    return a[_NB:].copy()
+    ddq = a[_NB:].copy()
+    if reuse:
+        ws.stance_memo = (key, ddq.copy(), np.array(ws.data.lambda_c, dtype=float))
+    return ddq
 
 
 def stance_rhs(model: BipedModel, ws: Workspace, x: np.ndarray, u: np.ndarray, stance: Stance, *, validate=True):

@@ -59,7 +59,7 @@ def check_vector(name: str, value, length: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (length,):
         raise StateShapeError(f"{name} must have shape ({length},), got {arr.shape}; pass a flat vector of {length} floats")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = np.flatnonzero(~np.isfinite(arr)).tolist()
         raise NonFiniteError(f"{name} has non-finite entries at indices {bad}; check the sensor or state that produced it")
     return arr

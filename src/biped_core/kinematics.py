@@ -135,7 +135,12 @@ def phase_hessian_term(model: BipedModel, ws: Workspace, x: np.ndarray, stance: 
 
 def euler_zxy(R: np.ndarray) -> np.ndarray:
     """Angles (yaw, roll, pitch) with R = Rz(yaw) Rx(roll) Ry(pitch), the torso's convention, rad."""
-    roll = np.arcsin(np.clip(R[2, 1], -1.0, 1.0))
+    s = R[2, 1]  # np.clip(s, -1, 1) of a scalar, without the ufunc machinery (NaN passes through)
+    if s > 1.0:
+        s = 1.0
+    elif s < -1.0:
+        s = -1.0
+    roll = np.arcsin(s)
     pitch = np.arctan2(-R[2, 0], R[2, 2])
     yaw = np.arctan2(-R[0, 1], R[1, 1])
     return np.array([yaw, roll, pitch])

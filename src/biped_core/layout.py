@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -95,24 +96,27 @@ class Subsystem:
     q_idx: tuple[int, ...]
     u_idx: tuple[int, ...]
 
-    @property
+    # Derived once per instance (the fields are frozen; cached_property writes the instance __dict__
+    # directly, so it works on a frozen dataclass): these are read on every tick by the nodes.
+
+    @cached_property
     def x_idx(self) -> tuple[int, ...]:
         """Indices into x of the local state x_i = (q_i, dq_i)."""
         return self.q_idx + tuple(NQ + i for i in self.q_idx)
 
-    @property
+    @cached_property
     def nq(self) -> int:
         return len(self.q_idx)
 
-    @property
+    @cached_property
     def nu(self) -> int:
         return len(self.u_idx)
 
-    @property
+    @cached_property
     def coordinate_names(self) -> tuple[str, ...]:
         return tuple(COORDINATE_NAMES[i] for i in self.q_idx)
 
-    @property
+    @cached_property
     def input_names(self) -> tuple[str, ...]:
         return tuple(ACTUATED_NAMES[i] for i in self.u_idx)
 

@@ -12,6 +12,7 @@ nodes rebuild these types from the messages (:mod:`biped_core` never sees a mess
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,8 +41,11 @@ class PhaseMeasurement:
     stance: Stance
 
     def __post_init__(self):
-        check_vector("phase (theta, dtheta)", [self.theta, self.dtheta], 2)
-        object.__setattr__(self, "stance", Stance(int(self.stance)))
+        th, dth = self.theta, self.dtheta
+        if not (type(th) is float and type(dth) is float and math.isfinite(th) and math.isfinite(dth)):
+            check_vector("phase (theta, dtheta)", [th, dth], 2)  # the general check (and its errors)
+        if type(self.stance) is not Stance:
+            object.__setattr__(self, "stance", Stance(int(self.stance)))
 
 
 @dataclass(frozen=True)
@@ -99,7 +103,10 @@ class ProsthesisMeasurement:
 
 def measure_phase(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stance) -> PhaseMeasurement:
     """Theta from the full state (what the simulator publishes on ``/gait/phase``)."""
-    x = check_vector("state x", x, NX)
+    return _phase_measurement(model, ws, check_vector("state x", x, NX), stance)
+
+
+def _phase_measurement(model, ws, x, stance) -> PhaseMeasurement:
     th, dth, _ = phase(model, ws, x, stance)
     return PhaseMeasurement(th, dth, stance)
 
@@ -108,7 +115,7 @@ def measure_human(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stanc
     """Sigma_1's measurement from the full state."""
     x = check_vector("state x", x, NX)
     idx = list(HUMAN.q_idx)
-    return HumanMeasurement(x[idx], x[NQ:][idx], measure_phase(model, ws, x, stance))
+    return HumanMeasurement(x[idx], x[NQ:][idx], _phase_measurement(model, ws, x, stance))
 
 
 def measure_prosthesis(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stance) -> ProsthesisMeasurement:
@@ -116,4 +123,4 @@ def measure_prosthesis(model: BipedModel, ws: Workspace, x: np.ndarray, stance: 
     x = check_vector("state x", x, NX)
     idx = list(PROSTHESIS.q_idx)
     psi, dpsi = thigh_angles(model, ws, x)
-    return ProsthesisMeasurement(x[idx], x[NQ:][idx], psi, dpsi, measure_phase(model, ws, x, stance))
+    return ProsthesisMeasurement(x[idx], x[NQ:][idx], psi, dpsi, _phase_measurement(model, ws, x, stance))

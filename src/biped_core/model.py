@@ -253,6 +253,16 @@ class Workspace:
             model.pin_model, self.impact_data, self.contact_models[Stance.RIGHT], self.contact_datas[Stance.RIGHT]
         )
         self.prox = pin.ProximalSettings(1e-14, 1e-12, 0.0, 1)
+        # Preallocated Pinocchio vectors of the stance dynamics (biped_core.dynamics.stance_acceleration):
+        # the pelvis translation of q_pin and the pelvis/unactuated entries of tau stay zero.
+        nq = model.pin_model.nq
+        self.q_pin = np.zeros(nq)
+        self.v_pin = np.zeros(model.pin_model.nv)
+        self.tau = np.zeros(model.pin_model.nv)
+        #: The last ``stance_acceleration(..., reuse=True)``: ((x bytes, u bytes, stance), ddq, contact force).
+        self.stance_memo = None
+        #: The swing height at the state the last ``advance`` returned: (q bytes, stance, ground, s).
+        self.swing_memo = None
 
 
 def build_model(params: BodyParameters | None = None) -> BipedModel:

@@ -21,13 +21,14 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
+import pinocchio as pin
 from scipy.integrate import DOP853
 from scipy.optimize import brentq
 
-from .dynamics import last_contact_force, stance_acceleration, stance_rhs
+from .dynamics import last_contact_force, pin_q, stance_acceleration, stance_rhs
 from .errors import RobotFell, check_vector
 from .impact import impact
-from .kinematics import frame_positions, step_vector, swing_height
+from .kinematics import step_vector, swing_height
 from .layout import NQ, NU, NX, Stance
 from .model import BipedModel, Workspace
 
@@ -180,13 +181,15 @@ class _Recorder:
 
 
 def _pelvis_height(model, ws, q, stance):
-    pos = frame_positions(model, ws, q)
-    foot = pos["right_foot" if stance is Stance.RIGHT else "left_foot"]
-    return -foot[2]
+    """Pelvis height above the stance foot, m: the stance foot frame alone of
+    :func:`~biped_core.kinematics.frame_positions` (the same forward kinematics and frame placement)."""
+    pm, data = model.pin_model, ws.data
+    pin.forwardKinematics(pm, data, pin_q(q))
+    return -pin.updateFramePlacement(pm, data, model.foot_frame[stance]).translation[2]
 
 
 def _fall_check(model, ws, x, stance, opts, force):
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         return "state became non-finite"
     if opts.check_normal_force and force[2] < 0:
         return f"normal force < 0 ({force[2]:.1f} N): the stance foot would lift off"
@@ -415,12 +418,16 @@ def advance(
     x_step_start = state.x_step_start
     impacts = []
     ground = opts.ground(k)
-    s_prev = swing_height(model, ws, x[:NQ], stance, ground)
+    memo = ws.swing_memo  # the swing height at the state the last call returned (the same x, usually)
+    if memo is not None and memo[1] is stance and memo[2] == ground and memo[0] == x[:NQ].tobytes():
+        s_prev = memo[3]
+    else:
+        s_prev = swing_height(model, ws, x[:NQ], stance, ground)
     lifted = state.lifted or s_prev > opts.lift_height
     while t < t_end - 1e-15:
         hh = min(h, t_end - t)
         xn = _rk4(model, ws, x, u, stance, hh)
-        if not np.all(np.isfinite(xn)):
+        if not np.isfinite(xn).all():
             return HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, f"state became non-finite at t = {t:.4f} s"
         s_new = swing_height(model, ws, xn[:NQ], stance, ground)
         armed = lifted or t + hh - step_start >= opts.arm_time
@@ -467,7 +474,9 @@ def advance(
         lifted = lifted or armed or s_new > opts.lift_height
         t, x, s_prev = t + hh, xn, s_new
     new_state = HybridState(t_end, x, stance, k, step_start, foot_world, x_step_start, lifted)
-    stance_acceleration(model, ws, x, u, stance, validate=False)
+    ws.swing_memo = (x[:NQ].tobytes(), stance, ground, s_prev)  # s_prev is s(x) here
+    # reuse: the next tick's sensing (biped_ros.sensors.sense) asks for this evaluation again
+    stance_acceleration(model, ws, x, u, stance, validate=False, reuse=True)
     reason = _fall_check(model, ws, x, stance, opts, last_contact_force(ws))
     if not reason and t_end - step_start > opts.max_step_time:
         reason = f"no impact within {opts.max_step_time} s (step {k})"

@@ -138,7 +138,7 @@ def sense(
     x, stance = state.x, Stance(state.stance)
     human = measure_human(model, ws, x, stance)
     idx = list(PROSTHESIS.q_idx)
-    ddq = stance_acceleration(model, ws, x, u_held, stance, validate=False)
+    ddq = stance_acceleration(model, ws, x, u_held, stance, validate=False, reuse=True)  # computed by advance
     imu = imu_readings(model, ws, x, ddq, stance)
     if noisy:
         imu = {leg: noise.corrupt(imu[leg], rng) for leg in (Stance.LEFT, Stance.RIGHT)}
