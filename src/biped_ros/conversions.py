@@ -13,6 +13,7 @@ one exception type in one place and reject the message there.
 from __future__ import annotations
 
 import array
+import math
 
 import numpy as np
 
@@ -58,9 +59,18 @@ def _vec(what: str, values, length: int) -> np.ndarray:
     return arr
 
 
+def _scalar(what: str, values) -> float:
+    """The one finite float of a length-1 float64 array field (the checks and errors of :func:`_vec`)."""
+    if len(values) == 1:
+        v = values[0]
+        if type(v) is float and math.isfinite(v):
+            return v
+    return float(_vec(what, values, 1)[0])
+
+
 def _check_names(what: str, names, expected: tuple[str, ...]) -> None:
     got = tuple(names)
-    if got != tuple(expected):
+    if got != expected:
         raise MessageError(f"{what}: joint names {list(got)} are not the expected {list(expected)} (in this order)")
 
 
@@ -70,6 +80,7 @@ def stance_frame_id(stance: Stance) -> str:
 
 
 _STANCE_OF_FRAME = {stance_frame_id(s): s for s in Stance}
+_FRAME_OF_STANCE = {s: stance_frame_id(s) for s in Stance}
 
 
 def _set_stamp(header, ns: int) -> None:
@@ -84,7 +95,8 @@ def joint_state_msg(names, position=(), velocity=(), effort=(), *, stamp_ns: int
     ----------
     out : JointState, optional
         A message from an earlier call with the same ``names`` to fill in place (about 8x cheaper than
-        a new message; publishing serializes at once, so a published message may be reused).
+        a new message; publishing serializes at once, so a published message may be reused). An array
+        that is empty in both the message and the call is left as it is.
     """
     from sensor_msgs.msg import JointState
 
@@ -97,9 +109,12 @@ def joint_state_msg(names, position=(), velocity=(), effort=(), *, stamp_ns: int
         _set_stamp(msg.header, stamp_ns)
     if msg.header.frame_id != frame_id:
         msg.header.frame_id = frame_id
-    msg.position = _f64(position)
-    msg.velocity = _f64(velocity)
-    msg.effort = _f64(effort)
+    if len(position) or len(msg.position):
+        msg.position = _f64(position)
+    if len(velocity) or len(msg.velocity):
+        msg.velocity = _f64(velocity)
+    if len(effort) or len(msg.effort):
+        msg.effort = _f64(effort)
     return msg
 
 
@@ -141,7 +156,7 @@ def phase_to_msg(phase: PhaseMeasurement, *, stamp_ns: int, out=None):
         (phase.dtheta,),
         (float(int(phase.stance)),),
         stamp_ns=stamp_ns,
-        frame_id=stance_frame_id(phase.stance),
+        frame_id=_FRAME_OF_STANCE[phase.stance],
         out=out,
     )
 
@@ -156,9 +171,9 @@ def phase_from_msg(msg) -> PhaseMeasurement:
         ``header.frame_id`` that disagrees with the stance code.
     """
     _check_names("phase", msg.name, (PHASE_NAME,))
-    theta = _vec("phase position (theta)", msg.position, 1)[0]
-    dtheta = _vec("phase velocity (dtheta)", msg.velocity, 1)[0]
-    code = _vec("phase effort (stance code)", msg.effort, 1)[0]
+    theta = _scalar("phase position (theta)", msg.position)
+    dtheta = _scalar("phase velocity (dtheta)", msg.velocity)
+    code = _scalar("phase effort (stance code)", msg.effort)
     if code not in (0.0, 1.0):
         raise MessageError(f"phase stance code must be 0 (right) or 1 (left), got {code!r}")
     stance = Stance(int(code))
@@ -200,13 +215,23 @@ def imu_to_msg(
     else:
         msg = out
     _set_stamp(msg.header, stamp_ns)
-    x, y, z, w = (float(v) for v in reading.quaternion_xyzw)
-    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
-    wx, wy, wz = (float(v) for v in reading.angular_velocity)
-    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = wx, wy, wz
-    ax, ay, az = (float(v) for v in reading.linear_acceleration)
-    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = ax, ay, az
+    x, y, z, w = _floats(reading.quaternion_xyzw)
+    o = msg.orientation
+    o.x, o.y, o.z, o.w = x, y, z, w
+    wx, wy, wz = _floats(reading.angular_velocity)
+    av = msg.angular_velocity
+    av.x, av.y, av.z = wx, wy, wz
+    ax, ay, az = _floats(reading.linear_acceleration)
+    la = msg.linear_acceleration
+    la.x, la.y, la.z = ax, ay, az
     return msg
+
+
+def _floats(values) -> list:
+    """Python floats of a float64 vector (``tolist`` gives the same doubles as ``float(v)`` per entry)."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float64:
+        return values.tolist()
+    return [float(v) for v in values]
 
 
 def imu_from_msg(msg, *, what: str = "IMU") -> ImuReading:
@@ -219,7 +244,7 @@ def imu_from_msg(msg, *, what: str = "IMU") -> ImuReading:
     """
     o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
     quat = _vec(f"{what} orientation", (o.x, o.y, o.z, o.w), 4)
-    norm = float(np.linalg.norm(quat))
+    norm = math.sqrt(quat.dot(quat))  # np.linalg.norm of a 1-D float array, without its wrapper
     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
         raise MessageError(f"{what} orientation quaternion has norm {norm:.6g}; it must be a unit quaternion")
     omega = _vec(f"{what} angular_velocity", (w.x, w.y, w.z), 3)
@@ -292,11 +317,14 @@ def effort_command_from_msg(subsystem: Subsystem, msg) -> np.ndarray:
     return _vec(f"{what} effort", msg.effort, subsystem.nu)
 
 
+_U_IDX = tuple((sub.name, np.array(sub.u_idx)) for sub in (HUMAN, PROSTHESIS))
+
+
 def combine_commands(commands: dict) -> np.ndarray:
     """The (6,) input u of :func:`biped_core.simulate.advance` from ``{subsystem name: (3,) torques}``."""
     u = np.zeros(HUMAN.nu + PROSTHESIS.nu)
-    for sub in (HUMAN, PROSTHESIS):
-        u[list(sub.u_idx)] = commands[sub.name]
+    for name, idx in _U_IDX:
+        u[idx] = commands[name]
     return u
 
 
@@ -308,7 +336,7 @@ def state_to_msg(x, stance: Stance, *, stamp_ns: int, out=None):
 
     ``out``: a message of an earlier call to fill in place (see :func:`joint_state_msg`)."""
     x = np.asarray(x, dtype=np.float64)
-    return joint_state_msg(COORDINATE_NAMES, x[:NQ], x[NQ:], stamp_ns=stamp_ns, frame_id=stance_frame_id(stance), out=out)
+    return joint_state_msg(COORDINATE_NAMES, x[:NQ], x[NQ:], stamp_ns=stamp_ns, frame_id=_FRAME_OF_STANCE[stance], out=out)
 
 
 def state_from_msg(msg) -> tuple[np.ndarray, Stance]:

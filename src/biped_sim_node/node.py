@@ -80,7 +80,7 @@ from biped_ros.conversions import (
 from biped_ros.markers import RobotMarkers
 from biped_ros.sensors import ImuNoise, sense
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
-from biped_ros.stamps import check_real_time_factor, clock_msg, period_ns, seconds
+from biped_ros.stamps import check_real_time_factor, clock_msg, ns_from_stamp, period_ns, seconds
 from biped_ros.stats import Timings
 from biped_ros.summary import COMPLETED, FELL, INTERRUPTED, TIMEOUT, RunSummary, deviation_from
 from biped_ros.topics import (
@@ -228,6 +228,7 @@ class BipedSimNode(Node):
         self._markers = RobotMarkers(head_length(self.model), trace_length) if self.marker_every else None
         self._marker_ws = self.model.create_workspace()  # the markers never touch the dynamics' scratch memory
         self._msgs: dict = {}  # the messages of the last tick, refilled in place
+        self._clock_msg = clock_msg(0)  # likewise /clock (only its stamp changes)
         self._frame_id = {leg: self.model.pin_model.frames[self.model.thigh_frame[leg]].name for leg in Stance}
         self._commands: dict[str, tuple[int, np.ndarray] | None] = {s.name: None for s in SUBSYSTEMS}
         self._command_subs = [
@@ -281,8 +282,6 @@ class BipedSimNode(Node):
         self.get_logger().warning(f"rejected a {what} ({self.rejected} so far): {reason}", throttle_duration_sec=1.0)
 
     def _on_command(self, subsystem, msg) -> None:
-        from biped_ros.stamps import ns_from_stamp
-
         self._received += 1
         stamp = ns_from_stamp(msg.header.stamp)
         try:
@@ -336,7 +335,9 @@ class BipedSimNode(Node):
         }
         for name, msg in out.items():  # publishing serializes at once: the messages are reused next tick
             pub[name].publish(msg)
-        pub[CLOCK.name].publish(clock_msg(ns))
+        clock = self._clock_msg.clock
+        clock.sec, clock.nanosec = divmod(ns, 1_000_000_000)
+        pub[CLOCK.name].publish(self._clock_msg)
         out[BIPED_STATE.name] = state_to_msg(self.state.x, self.state.stance, stamp_ns=ns, out=buf.get(BIPED_STATE.name))
         pub[BIPED_STATE.name].publish(out[BIPED_STATE.name])
         self._msgs = out
