@@ -161,17 +161,19 @@ def euler_zxy_rates(angles: np.ndarray, omega_body: np.ndarray) -> np.ndarray:
     With R = Rz(a) Rx(b) Ry(c): omega_body = Ry(c)^T [Rx(b)^T (0, 0, da) + (db, 0, 0)] + (0, dc, 0).
     Solved for (da, db, dc); singular only at roll = +-90 deg.
     """
+    return np.linalg.solve(_euler_rate_matrix(angles), omega_body)
+
+
+def _euler_rate_matrix(angles) -> list:
+    """E of :func:`euler_zxy_rates` (omega_body = E (dyaw, droll, dpitch)) as nested lists of floats."""
     _, b, c = angles
-    cb, sb, cc, sc = np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    cb, sb, cc, sc = float(np.cos(b)), float(np.sin(b)), float(np.cos(c)), float(np.sin(c))
     # Columns: contribution of da, db, dc to omega_body.
-    E = np.array(
-        [
-            [-cb * sc, cc, 0.0],
-            [sb, 0.0, 1.0],
-            [cb * cc, sc, 0.0],
-        ]
-    )
-    return np.linalg.solve(E, omega_body)
+    return [
+        [-cb * sc, cc, 0.0],
+        [sb, 0.0, 1.0],
+        [cb * cc, sc, 0.0],
+    ]
 
 
 def thigh_orientation(model: BipedModel, ws: Workspace, q: np.ndarray, leg: Stance) -> np.ndarray:
@@ -208,13 +210,12 @@ def imu_readings(model: BipedModel, ws: Workspace, x: np.ndarray, ddq: np.ndarra
     dict
         ``{Stance.LEFT: ImuReading, Stance.RIGHT: ImuReading}``.
     """
-    from .dynamics import pin_velocity
-
     pm, data = model.pin_model, ws.data
     qp = pin_q(x[:NQ])
-    v = pin_velocity(model, ws, qp, x[NQ:], stance)
-    # Pelvis acceleration from the stance constraint: J_b a_b + J_r ddq + dJ v = 0 with J_b = I.
     J = pin.computeFrameJacobian(pm, data, qp, model.foot_frame[stance], _LWA)[:3]
+    dq = x[NQ:]
+    v = np.concatenate([-J[:, _NB:] @ dq, dq])  # biped_core.dynamics.pin_velocity, with this J
+    # Pelvis acceleration from the stance constraint: J_b a_b + J_r ddq + dJ v = 0 with J_b = I.
     pin.forwardKinematics(pm, data, qp, v, np.zeros(_NB + NQ))
     drift = pin.getFrameClassicalAcceleration(pm, data, model.foot_frame[stance], _LWA).linear
     a = np.concatenate([-(J[:, _NB:] @ ddq) - drift, ddq])
@@ -262,13 +263,18 @@ def thigh_angles_from_imu(left: ImuReading, right: ImuReading) -> tuple[np.ndarr
     Returns the same quantities as :func:`thigh_angles`.
     """
     psi = np.zeros(4)
-    dpsi = np.zeros(4)
+    E = np.empty((2, 3, 3))
+    omega = np.empty((2, 3, 1))
     for k, imu in enumerate((left, right)):
         R = pin.Quaternion(np.asarray(imu.quaternion_xyzw, float)).normalized().toRotationMatrix()
         ang = euler_zxy(R)
-        rates = euler_zxy_rates(ang, np.asarray(imu.angular_velocity, float))
-        psi[2 * k : 2 * k + 2] = (ang[1], ang[0])
-        dpsi[2 * k : 2 * k + 2] = (rates[1], rates[0])
+        E[k] = _euler_rate_matrix(ang)
+        omega[k, :, 0] = imu.angular_velocity
+        psi[2 * k] = ang[1]
+        psi[2 * k + 1] = ang[0]
+    # euler_zxy_rates of both IMUs in one call (a stacked solve runs the same LAPACK solve per matrix)
+    rates = np.linalg.solve(E, omega)
+    dpsi = np.array([rates[0, 1, 0], rates[0, 0, 0], rates[1, 1, 0], rates[1, 0, 0]])
     return psi, dpsi
 
 

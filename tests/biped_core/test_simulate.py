@@ -84,3 +84,26 @@ def test_sampled_simulation_converges_to_continuous(model):
         errs.append(abs(s.t_impact - ref.t_impact))
     assert errs[2] < errs[1] < errs[0]
     assert errs[2] < 2e-3
+
+
+def test_advance_with_the_workspace_memos_equals_fresh_workspaces(model, gait):
+    """advance reuses the swing height of the state it returned and (with sense) the final stance
+    evaluation: the same states, bit for bit, as with a fresh workspace (no memo) on every call."""
+    from biped_core.dynamics import last_contact_force, stance_acceleration
+    from biped_core.simulate import HybridState, SimOptions, advance
+
+    x0 = gait.x_star.copy()
+    x0[9 + 1] -= 0.03
+    ws = model.create_workspace()
+    a = b = HybridState(0.0, x0, Stance.RIGHT)
+    u = np.array([1.0, -2.0, 0.5, 0.3, -0.7, 2.0])
+    for k in range(700):  # through the first impact
+        a, ia, ra = advance(model, ws, a, u, 1e-3, SimOptions())
+        b, ib, rb = advance(model, model.create_workspace(), b, u, 1e-3, SimOptions())
+        assert np.array_equal(a.x, b.x) and a.stance == b.stance and a.lifted == b.lifted and ra == rb
+        assert [s.t_impact for s in ia] == [s.t_impact for s in ib]
+        fresh = model.create_workspace()
+        want = stance_acceleration(model, fresh, a.x, u, a.stance, validate=False)
+        got = stance_acceleration(model, ws, a.x, u, a.stance, validate=False, reuse=True)  # the memo of advance
+        assert np.array_equal(got, want) and np.array_equal(last_contact_force(ws), last_contact_force(fresh))
+    assert b.step_index >= 1
