@@ -210,6 +210,7 @@ class LocalControllerNode(Node):
             input_timeout=self.input_timeout or None,
             clock=clock,
             best_effort=self.best_effort_inputs,
+            fast_decode=True,  # read-only message views from the CDR bytes (biped_ros.cdr): cheaper per tick
         )
         self.timings = Timings()
         self.answered = 0  # ticks answered by the control law

@@ -66,6 +66,9 @@ class StampSync:
     best_effort : bool
         Subscribe best effort (a lost message is skipped; its tick is never complete and is dropped
         after ``max_pending`` newer ones) instead of reliable.
+    fast_decode : bool
+        Subscribe raw and hand on read-only views decoded from the CDR bytes
+        (:func:`biped_ros.topics.create_subscription`); the controller nodes do.
 
     Attributes
     ----------
@@ -89,6 +92,7 @@ class StampSync:
         input_timeout: float | None = None,
         clock: Callable[[], float] = time.monotonic,
         best_effort: bool = False,
+        fast_decode: bool = False,
     ):
         self._names = tuple(t.name for t in topics)
         self._callback = callback
@@ -107,7 +111,9 @@ class StampSync:
         self._armed_at: float | None = None
         #: During ``on_faulted``: the missing topics that are stale (the others hold a rejected message).
         self.stale_faults: set[str] = set()
-        self.subscriptions = [create_subscription(node, t, self._make_handler(t.name), best_effort=best_effort) for t in topics]
+        self.subscriptions = [
+            create_subscription(node, t, self._make_handler(t.name), best_effort=best_effort, fast_decode=fast_decode) for t in topics
+        ]
 
     @property
     def topic_names(self) -> tuple[str, ...]:

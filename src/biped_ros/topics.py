@@ -188,7 +188,22 @@ def create_publisher(node, t: Topic, depth: int = PUBLISHER_DEPTH) -> CountedPub
     return pub
 
 
-def create_subscription(node, t: Topic, callback, *, best_effort: bool = False):
+def create_subscription(node, t: Topic, callback, *, best_effort: bool = False, fast_decode: bool = False):
     """``node.create_subscription`` for a topic of the table, with its message class and :func:`qos`
-    (``best_effort``: a best-effort reader; see the module docstring)."""
-    return node.create_subscription(message_class(t.msg_type), t.name, callback, qos(best_effort=best_effort))
+    (``best_effort``: a best-effort reader; see the module docstring).
+
+    ``fast_decode``: for the types :mod:`biped_ros.cdr` decodes (``JointState``, ``Imu``), subscribe
+    raw and hand ``callback`` a read-only view of the message decoded from its CDR bytes instead of an
+    rclpy message (the same field values, several times cheaper per message); other types are
+    subscribed as usual. Same topic, type and QoS either way."""
+    from .cdr import decoder
+
+    cls = message_class(t.msg_type)
+    decode = decoder(t.msg_type, cls) if fast_decode else None
+    if decode is None:
+        return node.create_subscription(cls, t.name, callback, qos(best_effort=best_effort))
+
+    def on_raw(raw):
+        callback(decode(raw))
+
+    return node.create_subscription(cls, t.name, on_raw, qos(best_effort=best_effort), raw=True)

@@ -232,7 +232,9 @@ class BipedSimNode(Node):
         self._frame_id = {leg: self.model.pin_model.frames[self.model.thigh_frame[leg]].name for leg in Stance}
         self._commands: dict[str, tuple[int, np.ndarray] | None] = {s.name: None for s in SUBSYSTEMS}
         self._command_subs = [
-            create_subscription(self, COMMAND_TOPIC[s.name], self._command_handler(s), best_effort=self.best_effort_commands)
+            create_subscription(
+                self, COMMAND_TOPIC[s.name], self._command_handler(s), best_effort=self.best_effort_commands, fast_decode=True
+            )
             for s in SUBSYSTEMS
         ]
         self.command_age = {s.name: Timings() for s in SUBSYSTEMS}
