@@ -198,7 +198,7 @@ class LocalControllerNode(Node):
         self._command_msg = None
         self._clock_fn = clock
         self._joint_topic = JOINT_STATES_TOPIC[subsystem.name].name
-        self._actuated = [subsystem.coordinate_names.index(n) for n in subsystem.input_names]
+        self._actuated = np.array([subsystem.coordinate_names.index(n) for n in subsystem.input_names])
         self._last_dq: np.ndarray | None = None  # rates (rad/s) of the actuated joints, last valid message
         self.diagnostics = diag.DiagnosticsReporter(self, f"{name}: inputs and command", subsystem.name, diag_period, clock)
         self._sync = StampSync(
@@ -319,7 +319,7 @@ class LocalControllerNode(Node):
         controller = self.gains.controller_for(meas.phase, stamp_ns)
         try:
             u = np.asarray(controller.command(meas), dtype=float)
-            if u.shape != (self.subsystem.nu,) or not np.all(np.isfinite(u)):
+            if u.shape != (self.subsystem.nu,) or not np.isfinite(u).all():
                 raise ArithmeticError(f"the control law returned {u!r}, not {self.subsystem.nu} finite torques")
         except Exception as err:  # noqa: BLE001 - a failing control law must not take the node down
             self.controller_failures += 1
