@@ -1,0 +1,218 @@
+"""The transport floor of the lockstep graph: the same three processes, node names, topics, message
+types, QoS and executor (:func:`biped_ros.spin.make_executor`) as ``biped-run --mode lockstep``, but no
+work: the simulator publishes pre-built messages for tick k (only the stamps change), each controller
+answers with a pre-built command as soon as :class:`biped_ros.sync.StampSync` holds its inputs for k,
+and the simulator publishes tick k+1 when both answers are in.
+
+Prints the wall seconds per simulated second at 1 kHz of this empty round trip (the best a lockstep run
+on this machine can do with this transport and executor), and the same with the simulator's compute per
+tick replaced by a busy wait of ``--sim-work-us`` (to see how the simulator's own work adds to it).
+
+Usage: ``python bench/bench_floor.py [--runs 3] [--ticks 2000] [--sim-work-us 0 300]`` (after
+``source ros2_ws/bootstrap.sh``). The load average is printed first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+PERIOD_NS = 1_000_000
+MARKER_EVERY = 20  # the simulator's default: 50 Hz of sim time at 1 kHz
+
+
+def _sim_messages():
+    """The simulator's per-tick messages at x* (what it publishes, filled once)."""
+    from biped_core.gait import Gait
+    from biped_core.layout import HUMAN, PROSTHESIS, Stance
+    from biped_core.model import build_model
+    from biped_core.simulate import HybridState
+    from biped_core.visual import head_length, robot_geometry
+    from biped_ros import conversions as conv
+    from biped_ros import topics as T
+    from biped_ros.markers import RobotMarkers
+    from biped_ros.sensors import sense
+    from biped_ros.stamps import clock_msg
+
+    model = build_model()
+    ws = model.create_workspace()
+    x = Gait.load().x_star
+    state = HybridState(0.0, x, Stance.RIGHT)
+    f = sense(model, ws, state, np.zeros(6))
+    msgs = {
+        T.HUMAN_JOINT_STATES.name: conv.local_joint_state_to_msg(HUMAN, f.human.q, f.human.dq, stamp_ns=0),
+        T.GAIT_PHASE.name: conv.phase_to_msg(f.phase, stamp_ns=0),
+        T.PROSTHESIS_JOINT_STATES.name: conv.local_joint_state_to_msg(PROSTHESIS, f.prosthesis_q, f.prosthesis_dq, stamp_ns=0),
+        T.IMU_LEFT_THIGH.name: conv.imu_to_msg(f.imu[Stance.LEFT], stamp_ns=0, frame_id="left_thigh"),
+        T.IMU_RIGHT_THIGH.name: conv.imu_to_msg(f.imu[Stance.RIGHT], stamp_ns=0, frame_id="right_thigh"),
+    }
+    clock = clock_msg(0)
+    state_msg = conv.state_to_msg(x, Stance.RIGHT, stamp_ns=0)
+    markers = RobotMarkers(head_length(model), 150).update(
+        robot_geometry(model, model.create_workspace(), x, Stance.RIGHT, np.zeros(3)), stamp_ns=0, step_index=0, sim_time=0.0
+    )
+    return msgs, clock, state_msg, markers
+
+
+def _set(header, ns):
+    header.stamp.sec, header.stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
+def run_sim(ticks: int, work_us: float, out: str) -> None:
+    import rclpy
+
+    from biped_ros import topics as T
+    from biped_ros.spin import make_executor
+
+    rclpy.init()
+    node = rclpy.create_node(T.SIM_NODE)
+    pubs = {t.name: T.create_publisher(node, t) for t in T.SIM_PUBLISHED}
+    answers: dict[str, int] = {}
+
+    def on_command(name):
+        def cb(msg):
+            answers[name] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+        return cb
+
+    subs = [T.create_subscription(node, t, on_command(t.name)) for t in T.COMMAND_TOPIC.values()]
+    ex = make_executor()
+    ex.add_node(node)
+    sensor = {t.name for n in T.CONTROLLER_NODES for t in T.sensor_topics(n)}
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+        if all(pubs[n].get_subscription_count() >= 1 for n in sensor) and all(s.get_publisher_count() >= 1 for s in subs):
+            break
+    else:
+        raise SystemExit("floor sim: the controllers did not appear")
+    t_settle = time.monotonic() + 0.5
+    while time.monotonic() < t_settle:
+        ex.spin_once(timeout_sec=0.05)
+    msgs, clock, state_msg, markers = _sim_messages()
+    work_s = work_us * 1e-6
+
+    def publish(k):
+        ns = k * PERIOD_NS
+        for name, m in msgs.items():
+            _set(m.header, ns)
+            pubs[name].publish(m)
+        clock.clock.sec, clock.clock.nanosec = divmod(ns, 1_000_000_000)
+        pubs[T.CLOCK.name].publish(clock)
+        _set(state_msg.header, ns)
+        pubs[T.BIPED_STATE.name].publish(state_msg)
+        if k % MARKER_EVERY == 0:
+            pubs[T.BIPED_MARKERS.name].publish(markers)
+
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for k in range(ticks):
+        if work_s:
+            t_end = time.perf_counter() + work_s
+            while time.perf_counter() < t_end:
+                pass
+        publish(k)
+        ns = k * PERIOD_NS
+        t_wait = time.monotonic() + 5.0
+        while not all(answers.get(t.name) == ns for t in T.COMMAND_TOPIC.values()):
+            ex.spin_once(timeout_sec=0.05)
+            if time.monotonic() > t_wait:
+                raise SystemExit(f"floor sim: no answers to tick {k}")
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    with open(out, "w") as fh:
+        json.dump({"ticks": ticks, "wall_s": wall, "sim_cpu_s": cpu}, fh)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def run_controller(name: str) -> None:
+    import signal
+
+    import rclpy
+
+    from biped_core.layout import HUMAN, PROSTHESIS
+    from biped_ros import topics as T
+    from biped_ros.conversions import effort_command_to_msg
+    from biped_ros.spin import make_executor
+    from biped_ros.sync import StampSync
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node(name)
+    sub = HUMAN if name == T.HUMAN_NODE else PROSTHESIS
+    pub = T.create_publisher(node, T.command_topic(sub))
+    cmd = effort_command_to_msg(sub, np.zeros(3), stamp_ns=0)
+
+    def on_tick(ns, msgs):
+        _set(cmd.header, ns)
+        pub.publish(cmd)
+
+    _sync = StampSync(node, T.sensor_topics(name), on_tick)  # noqa: F841 - keeps the subscriptions
+    ex = make_executor()
+    ex.add_node(node)
+    while rclpy.ok() and not stop:
+        ex.spin_once(timeout_sec=0.1)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def one_run(ticks: int, work_us: float, tmp: str) -> dict:
+    from biped_ros.launcher import ProcessGroup
+    from biped_ros.topics import CONTROLLER_NODES
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(10, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    out = os.path.join(tmp, "floor.json")
+    me = os.path.abspath(__file__)
+    with ProcessGroup(env, grace=3.0) as group:
+        for name in CONTROLLER_NODES:
+            group.start(name, [sys.executable, me, "--role", name], log_path=os.path.join(tmp, f"{name}.log"))
+        sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out],
+                          log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
+        sim.process.wait(timeout=600)
+        group.stop_all()
+    with open(out) as fh:
+        return json.load(fh)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--ticks", type=int, default=2000)
+    ap.add_argument("--sim-work-us", type=float, nargs="+", default=[0.0], help="busy wait per tick in the simulator, us (0)")
+    ap.add_argument("--role", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--work-us", type=float, default=0.0, help=argparse.SUPPRESS)
+    ap.add_argument("--out", default="", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.role == "sim":
+        run_sim(args.ticks, args.work_us, args.out)
+        return
+    if args.role:
+        run_controller(args.role)
+        return
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
+    results = {w: [] for w in args.sim_work_us}
+    with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
+        for r in range(args.runs):
+            for w in args.sim_work_us:  # alternate, so that the machine's load hits every variant alike
+                res = one_run(args.ticks, w, tmp)
+                wps = res["wall_s"] / (res["ticks"] * PERIOD_NS * 1e-9)
+                results[w].append(wps)
+                print(f"run {r + 1}, simulator busy wait {w:g} us per tick: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
+                      f"{wps:.2f} wall s per sim s ({res['wall_s'] / res['ticks'] * 1e3:.3f} ms per tick; "
+                      f"simulator process CPU {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f} ms per tick)")  # fmt: skip
+    for w, rows in results.items():
+        print(f"empty lockstep round trip, simulator busy wait {w:g} us: median {np.median(rows):.2f} wall s per sim s "
+              f"(min {min(rows):.2f}, max {max(rows):.2f}, {len(rows)} runs)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

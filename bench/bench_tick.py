@@ -1,0 +1,120 @@
+"""Per-tick cost of the pieces of a lockstep tick, in one process, without ROS transport.
+
+The loop is the lockstep graph's (tuned gains, 4 steps from the perturbed x*, 1 kHz), with every
+message built and read back as the nodes do it, so each line is the work one node does per tick:
+
+* simulator: ``sense``, the sensor messages, ``/biped/state``, reading the two commands, ``advance``;
+* controllers: measurement from the messages + ``command``, and the command message.
+
+Publishing, taking and the wake-ups of the three processes are not in here (``bench/bench_floor.py``
+measures those: the empty round trip), nor the cache misses of three processes sharing two cores (in
+the graph each piece takes 2-3x these figures; see ``bench/bench_lockstep.py``).
+
+Usage: ``python bench/bench_tick.py [--ticks 2000]`` (after ``source ros2_ws/bootstrap.sh``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TUNED = os.path.join(REPO, "ros2_ws", "config", "tuned.yaml")
+
+PIECES = (
+    ("sim: sense", "sense"),
+    ("sim: sensor messages (5)", "to_msgs"),
+    ("sim: /biped/state message", "state_msg"),
+    ("sim: commands from messages", "from_cmd"),
+    ("sim: advance", "advance"),
+    ("human: measurement + command", "human"),
+    ("prosthesis: measurement + command", "prosthesis"),
+    ("controllers: command messages (2)", "cmd_msgs"),
+)
+
+
+def run(ticks: int) -> dict:
+    from rclpy.serialization import deserialize_message, serialize_message  # noqa: F401 - message types load
+
+    from biped_core.gains_io import load_gains_yaml
+    from biped_core.gait import Gait
+    from biped_core.layout import COORDINATE_NAMES, HUMAN, NQ, PROSTHESIS, Stance
+    from biped_core.model import build_model
+    from biped_core.simulate import HybridState, SimOptions, advance
+    from biped_ros import conversions as conv
+    from biped_ros.controller_factory import ControllerSettings, make_controller
+    from biped_ros.sensors import ImuNoise, sense
+
+    model = build_model()
+    ws = model.create_workspace()
+    gains = load_gains_yaml(TUNED)
+    hc = make_controller(HUMAN, gains[0], ControllerSettings())
+    pc = make_controller(PROSTHESIS, gains[1], ControllerSettings())
+    x0 = Gait.load().x_star.copy()
+    x0[NQ + COORDINATE_NAMES.index("torso_roll")] += np.deg2rad(-2.0)
+    noise, rng, opts = ImuNoise(), np.random.default_rng(0), SimOptions()
+    times = {key: [] for _, key in PIECES}
+
+    def loop(n, record):
+        state, u_held, buf = HybridState(0.0, x0.copy(), Stance.RIGHT), np.zeros(6), {}
+        clock = time.perf_counter
+        for k in range(n):
+            ns = k * 1_000_000
+            t0 = clock()
+            f = sense(model, ws, state, u_held, noise, rng)
+            t1 = clock()
+            m = [
+                conv.local_joint_state_to_msg(HUMAN, f.human.q, f.human.dq, stamp_ns=ns, out=buf.get(0)),
+                conv.phase_to_msg(f.phase, stamp_ns=ns, out=buf.get(1)),
+                conv.local_joint_state_to_msg(PROSTHESIS, f.prosthesis_q, f.prosthesis_dq, stamp_ns=ns, out=buf.get(2)),
+                conv.imu_to_msg(f.imu[Stance.LEFT], stamp_ns=ns, frame_id="left_thigh", out=buf.get(3)),
+                conv.imu_to_msg(f.imu[Stance.RIGHT], stamp_ns=ns, frame_id="right_thigh", out=buf.get(4)),
+            ]
+            buf.update(enumerate(m))
+            t2 = clock()
+            buf[5] = conv.state_to_msg(state.x, state.stance, stamp_ns=ns, out=buf.get(5))
+            t3 = clock()
+            uh = hc.command(conv.human_measurement_from_msgs(m[0], m[1]))
+            t4 = clock()
+            up = pc.command(conv.prosthesis_measurement_from_msgs(m[2], m[3], m[4], m[1]))
+            t5 = clock()
+            buf[6] = conv.effort_command_to_msg(HUMAN, uh, stamp_ns=ns, out=buf.get(6))
+            buf[7] = conv.effort_command_to_msg(PROSTHESIS, up, stamp_ns=ns, out=buf.get(7))
+            t6 = clock()
+            u = conv.combine_commands(
+                {HUMAN.name: conv.effort_command_from_msg(HUMAN, buf[6]), PROSTHESIS.name: conv.effort_command_from_msg(PROSTHESIS, buf[7])}
+            )
+            t7 = clock()
+            state, _, reason = advance(model, ws, state, u, 1e-3, opts)
+            t8 = clock()
+            u_held = u
+            if record:
+                for key, dt in (("sense", t1 - t0), ("to_msgs", t2 - t1), ("state_msg", t3 - t2), ("human", t4 - t3),
+                                ("prosthesis", t5 - t4), ("cmd_msgs", t6 - t5), ("from_cmd", t7 - t6), ("advance", t8 - t7)):  # fmt: skip
+                    times[key].append(dt)
+            if reason:
+                raise RuntimeError(f"the walk fell: {reason}")
+
+    loop(300, False)  # warm up
+    loop(ticks, True)
+    return {key: np.array(v) for key, v in times.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ticks", type=int, default=2000)
+    args = ap.parse_args()
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
+    t = run(args.ticks)
+    print(f"{'piece':36s} {'p50 us':>8s} {'p90 us':>8s}")
+    for label, key in PIECES:
+        print(f"{label:36s} {np.median(t[key]) * 1e6:8.1f} {np.percentile(t[key], 90) * 1e6:8.1f}")
+    sim = sum(np.median(t[k]) for k in ("sense", "to_msgs", "state_msg", "from_cmd", "advance"))
+    print(f"{'simulator, sum of p50':36s} {sim * 1e6:8.1f}")
+
+
+if __name__ == "__main__":
+    main()
