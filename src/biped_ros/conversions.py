@@ -243,6 +243,12 @@ def imu_from_msg(msg, *, what: str = "IMU") -> ImuReading:
         Non-finite values, or a quaternion whose norm is not 1 within :data:`QUATERNION_NORM_TOL`.
     """
     o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+    values = np.array((o.x, o.y, o.z, o.w, w.x, w.y, w.z, a.x, a.y, a.z), dtype=np.float64)
+    if values.shape == (10,) and np.isfinite(values).all():  # the usual case: one array, one check
+        quat = values[:4]
+        norm = math.sqrt(quat.dot(quat))  # np.linalg.norm of a 1-D float array, without its wrapper
+        if abs(norm - 1.0) <= QUATERNION_NORM_TOL:
+            return ImuReading(quat, values[4:7], values[7:])
     quat = _vec(f"{what} orientation", (o.x, o.y, o.z, o.w), 4)
     norm = math.sqrt(quat.dot(quat))  # np.linalg.norm of a 1-D float array, without its wrapper
     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
