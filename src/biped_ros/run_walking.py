@@ -247,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--perturb-component", default=DEFAULT_PERTURB_COMPONENT, choices=(*COORDINATE_NAMES, "all"), metavar="NAME|all",
         help=f"which rate is perturbed: a coordinate name ({', '.join(COORDINATE_NAMES)}) -- reading (a) of the "
         f"paper's '-2 deg/s in the velocity components', one component at a time, which the tuned gains "
-        f"reject for every component -- or 'all' -- reading (b), all nine at once, which they do not "
+        f"reject for every component -- or 'all' -- reading (b), all nine at once, which they reject too "
         f"(default: {DEFAULT_PERTURB_COMPONENT}, reading (a))",
     )  # fmt: skip
     p.add_argument(
