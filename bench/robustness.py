@@ -5,7 +5,7 @@ for the TUNED and the INITIAL gains.
     python bench/robustness.py [--workers 2] [--steps 50] [--gains tuned initial] [--readings a b c]
                                [--components 0,1,...,8] [--conditions NAME ...] [--list]
                                [--json ros2_ws/out/robustness.json] [--markdown FILE]
-    python bench/robustness.py --set sweep     # finer levels, reading (c), tuned gains:
+    python bench/robustness.py --set sweep     # further levels, reading (c), tuned gains:
                                                # -> ros2_ws/out/robustness_sweep.json
 
 Every walk starts at the beginning of a right stance. Readings of the paper's perturbation (-2 deg/s
@@ -45,8 +45,9 @@ nominal decoupling matrices, built on the nominal model):
   :class:`biped_core.perturbations.DelayedCommand`), the human's on time; 1 kHz.
 * ``control_500Hz``: zero-order hold at 2 ms.
 
-``--set sweep`` runs :data:`SWEEP_CONDITIONS` instead (smaller mass errors and ground steps, lower noise,
-longer latencies) to locate where each disturbance alone -- reading (c) -- breaks the tuned walk.
+``--set sweep`` runs :data:`SWEEP_CONDITIONS` instead (larger mass errors, ground steps between 1 and 2 cm,
+1 deg of noise, longer latencies) to locate where each disturbance alone -- reading (c) -- breaks the
+tuned walk.
 
 Measured per walk, on the Poincare section (start of each right stance; the exact post-impact states
 the simulator recorded; K = steps / 2 + 1 states with the initial one):
@@ -156,13 +157,15 @@ CONDITIONS = [
     Condition("control_500Hz", "control at 500 Hz", sampled=True, dt=2e-3),
 ]
 
-#: Finer levels, to find where each disturbance breaks the walk (``--set sweep``: reading (c), tuned gains).
+#: Further levels, to find where each disturbance breaks the walk (``--set sweep``: reading (c), tuned gains).
 SWEEP_CONDITIONS = [
-    *(Condition(f"prosthesis_mass_{p:+d}", f"prosthesis mass {p:+d} %", prosthesis_mass_scale=1 + p / 100) for p in (2, -2, 5, -5, 10, -10)),
-    *(Condition(f"human_mass_{p:+d}", f"human mass {p:+d} %", human_mass_scale=1 + p / 100) for p in (2, -2, 5, -5)),
-    *(Condition(f"ground_{m:+d}mm", f"ground step {m:+d} mm", ground_height_m=m / 1000) for m in (2, -2, 5, -5)),
-    Condition("imu_noise_0.1", "IMU noise 0.1 deg, 0.1 deg/s", sampled=True, imu_angle_deg=0.1, imu_rate_deg_s=0.1),
-    Condition("imu_noise_0.2", "IMU noise 0.2 deg, 0.2 deg/s", sampled=True, imu_angle_deg=0.2, imu_rate_deg_s=0.2),
+    # Levels beyond the main set's, where the tuned gains of the shipped xi0 start to fail (the main
+    # set's +/-20 % prosthesis, +/-10 % human, 1 cm ground, 0.5 deg noise and 10 ms prosthesis latency
+    # all walk in reading (c)).
+    *(Condition(f"prosthesis_mass_{p:+d}", f"prosthesis mass {p:+d} %", prosthesis_mass_scale=1 + p / 100) for p in (30, -30, 40, -40)),
+    *(Condition(f"human_mass_{p:+d}", f"human mass {p:+d} %", human_mass_scale=1 + p / 100) for p in (20, -20, 30, -30)),
+    *(Condition(f"ground_{m:+d}mm", f"ground step {m:+d} mm", ground_height_m=m / 1000) for m in (12, -12, 15, -15)),
+    Condition("imu_noise_1", "IMU noise 1 deg, 1 deg/s", sampled=True, imu_angle_deg=1.0, imu_rate_deg_s=1.0),
     Condition("latency_10ms", "latency 10 ms (both)", sampled=True, latency_ticks=10),
     Condition("prosthesis_latency_20ms", "latency 20 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=20),
 ]
