@@ -28,7 +28,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 #: A walk "converged" when its last right-stance section deviation is below this multiple of the tuned
-#: gains' own floor from x* (the sampled loop's O(dt) offset, 1.26e-2 at 1 ms): 2x leaves room for the
+#: gains' own floor from x* (the sampled loop's O(dt) offset, 1.3e-2 at 1 ms): 2x leaves room for the
 #: slow tail of the transient without counting a walk that still drifts.
 FLOOR_FACTOR = 2.0
 
