@@ -79,7 +79,7 @@ def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tm
     """``--gains initial --tune-after 2``: the tuner pushes during step 2, both controllers accept and apply
     the tuned gains at the impact ending step 2; the run equals the offline loop that switches there.
     The tuner subscribes to /gait/phase only (read from the graph while it runs). Unperturbed start:
-    with -2 deg/s the initial gains fall in step 2 (see the README)."""
+    from -2 deg/s no hand-over converges (see the README, `bench/handover.py`)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
