@@ -54,62 +54,50 @@ class SwitchingController:
         return self.active(t, x, stance)
 
 
-def right_section_deviation(res, x_star) -> float:
-    """||x+ - x*|| at the last return to right stance (the Poincare section), NaN if none."""
-    from biped_core.layout import Stance
-
-    ds = [np.linalg.norm(s.x_plus - x_star) for s in res.steps if Stance(s.stance) is Stance.LEFT]
-    return float(ds[-1]) if ds else float("nan")
-
-
 def run(model, gait, ctl0, ctl1, x0, n_switch, steps, dt) -> dict:
-    from biped_core.layout import mirror_x
+    from biped_core.layout import Stance
     from biped_core.simulate import simulate_sampled
+    from biped_ros.summary import deviation_from
 
     res = simulate_sampled(model, x0, SwitchingController(ctl0, ctl1, n_switch), steps, dt=dt, raise_on_fall=False)
-
-    def dev(step):  # distance from the orbit point of the stance that the impact starts
-        x_ref = gait.x_star if step.index % 2 == 1 else mirror_x(gait.x_star)
-        return float(np.linalg.norm(step.x_plus - x_ref))
-
-    at_switch = dev(res.steps[n_switch - 1]) if n_switch is not None and len(res.steps) >= n_switch else float("nan")
+    # ||x+ - x*|| (mirrored for a left stance start) after every step, as biped-run's summary reports it
+    per_step = [deviation_from(gait.x_star, Stance.RIGHT, s.x_plus, Stance(s.stance).other) for s in res.steps]
+    # the last return to the right-stance Poincare section
+    section = [d for d, s in zip(per_step, res.steps) if Stance(s.stance) is Stance.LEFT]
+    at_switch = per_step[n_switch - 1] if n_switch is not None and len(per_step) >= n_switch else float("nan")
     return {
         "n_switch": n_switch,
         "steps": res.n_steps,
         "status": res.status,
         "reason": res.reason,
         "deviation_at_switch": at_switch,
-        "final_deviation": right_section_deviation(res, gait.x_star),
-        "per_step": [dev(s) for s in res.steps],
+        "final_deviation": section[-1] if section else float("nan"),
+        "per_step": per_step,
     }
 
 
 def intuitive_scan(lin) -> list[tuple[float, str]]:
     """rho(A(xi0)) for combinations of intuitive output choices; sorted, smallest first."""
-    from biped_core.gains import LocalGains, StanceGains, xi_from_gains
-    from biped_core.layout import N_PSI
+    from biped_core.gains import HUMAN_THIGH_OUTPUTS, HUMAN_TORSO_OUTPUTS, LocalGains, StanceGains, output_rows, xi_from_gains
+    from biped_core.layout import HUMAN, IMU_ANGLE_NAMES, N_PSI, PROSTHESIS
     from biped_core.poincare import jacobian
 
     def human(kind):
-        # rows of H_1 over (torso yaw, roll, pitch, right hip roll, hip pitch, knee): roll, pitch, knee outputs
-        H = np.zeros((3, 6))
-        H[2, 5] = 1.0
-        if kind == "joints":  # the right leg's own joint angles (the shipped xi0)
-            H[0, 3] = H[1, 4] = 1.0
-        elif kind == "torso":  # torso roll and pitch (the stance hip keeps the trunk upright)
-            H[0, 1] = H[1, 2] = 1.0
-        elif kind == "thigh":  # absolute thigh roll and pitch (torso + hip)
-            H[0, 1] = H[0, 3] = H[1, 2] = H[1, 4] = 1.0
-        elif kind == "torso-roll":  # torso roll, hip pitch
-            H[0, 1] = H[1, 4] = 1.0
-        elif kind == "thigh-roll":  # absolute thigh roll, hip pitch
-            H[0, 1] = H[0, 3] = H[1, 4] = 1.0
-        return H
+        # rows: a roll output, a pitch output, the knee (names of biped_core.layout.COORDINATE_NAMES)
+        roll, pitch = {
+            "joints": (("right_hip_roll",), ("right_hip_pitch",)),  # the right leg's own joint angles
+            "torso": HUMAN_TORSO_OUTPUTS[:2],  # torso roll and pitch (the stance hip keeps the trunk upright)
+            "thigh": HUMAN_THIGH_OUTPUTS[:2],  # absolute thigh roll and pitch (torso + hip)
+            "torso-roll": (("torso_roll",), ("right_hip_pitch",)),  # torso roll, hip pitch
+            "thigh-roll": (("torso_roll", "right_hip_roll"), ("right_hip_pitch",)),  # absolute thigh roll, hip pitch
+        }[kind]
+        return output_rows(HUMAN, (roll, pitch, ("right_knee",)))
 
     def prosthesis(kind):
         H, Hh = np.eye(3), np.zeros((3, N_PSI))
         if kind == "thigh-roll":  # absolute thigh roll from the left thigh IMU instead of the hip roll joint
-            H[0, 0], Hh[0, 0] = 0.0, 1.0
+            H[0, PROSTHESIS.coordinate_names.index("left_hip_roll")] = 0.0
+            Hh[0, IMU_ANGLE_NAMES.index("left_thigh_roll")] = 1.0
         return H, Hh
 
     z = np.zeros((3, 0))

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ParameterError
-from .layout import HUMAN, N_PSI, PROSTHESIS, Stance
+from .layout import HUMAN, N_PSI, PROSTHESIS, Stance, Subsystem
 
 N_XI_PER_STANCE = HUMAN.nu * HUMAN.nq + PROSTHESIS.nu * PROSTHESIS.nq + PROSTHESIS.nu * N_PSI  # 39
 N_XI = 2 * N_XI_PER_STANCE  # 78
@@ -180,24 +180,43 @@ def gains_from_xi(xi, *, k0: float = 900.0, k1: float = 60.0) -> tuple[LocalGain
     )
 
 
+def output_rows(subsystem: Subsystem, rows) -> np.ndarray:
+    """H (m, n_i) whose row k sums the local coordinates named in ``rows[k]`` (unit weights).
+
+    ``output_rows(HUMAN, [("torso_roll", "right_hip_roll"), ...])`` is the absolute thigh roll, etc.
+    Names are :data:`biped_core.layout.COORDINATE_NAMES` of the subsystem's own coordinates.
+    """
+    names = subsystem.coordinate_names
+    H = np.zeros((len(rows), subsystem.nq))
+    for k, row in enumerate(rows):
+        for name in row:
+            if name not in names:
+                raise ParameterError(f"{name!r} is not a coordinate of the {subsystem.name} subsystem; use one of {names}")
+            H[k, names.index(name)] += 1.0
+    return H
+
+
+#: xi0, human, own stance: the stance hip keeps the trunk upright (torso roll, torso pitch, knee).
+HUMAN_TORSO_OUTPUTS = (("torso_roll",), ("torso_pitch",), ("right_knee",))
+#: xi0, human, own swing: the thigh placed in space (absolute thigh roll and pitch, knee).
+HUMAN_THIGH_OUTPUTS = (("torso_roll", "right_hip_roll"), ("torso_pitch", "right_hip_pitch"), ("right_knee",))
+
+
 def initial_gains(*, k0: float = 900.0, k1: float = 60.0) -> tuple[LocalGains, LocalGains]:
     """xi0 "from physical intuition", the usual virtual-constraint choice for a 3D walker.
 
     Human, own stance (right stance): the stance hip keeps the trunk upright -- torso roll and pitch
-    and the right knee (rows of H_1 over torso yaw, roll, pitch, right hip roll, hip pitch, knee:
-    e_roll, e_pitch, e_knee). Own swing (left stance): the swing thigh is placed in space -- absolute
-    thigh roll (torso roll + hip roll), absolute thigh pitch (torso pitch + hip pitch) and the knee.
-    Prosthesis: its own joint angles in both phases, H_2 = I, Hhat_2 = 0 (a prosthesis has no trunk
-    sensor). rho(A(xi0)) = 3.89 on the shipped gait (a complex dominant pair, as the paper's
-    1.7253 is); the earlier choice, both controllers tracking their own joints, had 19.35
-    (``python bench/handover.py`` scans 100 such choices).
+    and the right knee (:data:`HUMAN_TORSO_OUTPUTS`). Own swing (left stance): the swing thigh is
+    placed in space -- absolute thigh roll (torso roll + hip roll), absolute thigh pitch (torso pitch +
+    hip pitch) and the knee (:data:`HUMAN_THIGH_OUTPUTS`). Prosthesis: its own joint angles in both
+    phases, H_2 = I, Hhat_2 = 0 (a prosthesis has no trunk sensor). rho(A(xi0)) = 3.89 on the shipped
+    gait (a complex dominant pair, as the paper's 1.7253 is); the earlier choice, both controllers
+    tracking their own joints, had 19.35 (``python bench/handover.py`` scans 100 such choices).
     """
-    stance = np.zeros((3, 6))
-    stance[0, 1] = stance[1, 2] = stance[2, 5] = 1.0
-    swing = stance.copy()
-    swing[0, 3] = swing[1, 4] = 1.0
-    pro = StanceGains(np.eye(3), np.zeros((3, N_PSI)))
+    none = np.zeros((HUMAN.nu, 0))
+    pro = StanceGains(np.eye(PROSTHESIS.nu), np.zeros((PROSTHESIS.nu, N_PSI)))
     return (
-        LocalGains("human", StanceGains(stance, np.zeros((3, 0))), StanceGains(swing, np.zeros((3, 0))), k0, k1),
+        LocalGains("human", StanceGains(output_rows(HUMAN, HUMAN_TORSO_OUTPUTS), none),
+                   StanceGains(output_rows(HUMAN, HUMAN_THIGH_OUTPUTS), none), k0, k1),
         LocalGains("prosthesis", pro, pro, k0, k1),
     )

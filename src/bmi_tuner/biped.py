@@ -32,8 +32,9 @@ from .algorithm import TuneResult, tune, tune_product
 #: Initial trust radius of each BMI in xi units. The output-matrix entries are dimensionless with
 #: xi0 entries of 0 or 1, so steps of a few tenths are the natural scale; the generic default
 #: (max(rho, 1) / ||[vec dA/dxi_k]||) is ~1e-4 here because some sensitivities are ~3e4, and the BMI then
-#: stalls at rho ~ 4 (measured on the shipped gait). From the shipped xi0 (rho 3.89) 0.3 overshoots (rho
-#: rises to 1e7 in five iterations), 0.1 converges in five, 0.03 stalls at 1.19 (measured).
+#: stalls at rho ~ 4 (measured on the shipped gait). From the shipped xi0 (rho 3.89) 0.3 diverges (rho up
+#: to 1.8e3, then the conic solver fails in iteration 9), 0.1 converges in five, 0.03 ends infeasible at
+#: rho 1.13 (``bmi-tune --trust-radius R --no-refine --no-proof --no-basin --out DIR/tuned.yaml``).
 DEFAULT_TRUST_RADIUS = 0.1
 #: Bound on cond(W). With 1e4 the certificate saturates before rho < 1 (measured), 1e6 does not.
 DEFAULT_KAPPA = 1e6

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .biped import DEFAULT_TRUST_RADIUS
+
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
 
@@ -30,6 +32,8 @@ def main(argv=None) -> int:
     p.add_argument("--w", type=float, default=1.0, help="weight of mu in the BMI objective (paper: 1)")
     p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
+    p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
+                   help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
     p.add_argument("--method", choices=("paper", "per_step"), default="paper")
     p.add_argument("--k0", type=float, default=900.0)
     p.add_argument("--k1", type=float, default=60.0)
@@ -65,6 +69,7 @@ def main(argv=None) -> int:
     print(f"orbit linearization: {lin.build_s:.1f} s (once per gait)")
     xi0 = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
     tuning = tune_biped(lin, xi0, k0=args.k0, k1=args.k1, method=args.method, w=args.w, max_iter=args.max_iter,
+                        trust_radius=args.trust_radius,
                         target=args.target, progress=lambda r: print(format_record(r), flush=True))
     res = tuning.result
     print(f"BMI ({args.method}): {res.status}: {res.message}")
@@ -78,6 +83,7 @@ def main(argv=None) -> int:
         "n_free_params": 42,
         "method": args.method,
         "w": args.w,
+        "trust_radius": args.trust_radius,
         "k0": args.k0,
         "k1": args.k1,
         "gait": str(gait_path),
