@@ -2,7 +2,7 @@
 
 Two parts:
 
-1. Writer only (no ROS): :class:`biped_ros.bag_writer.BagWriter` fed serialized JointState messages as
+1. Writer only (no ROS): :class:`biped_bag.writer.BagWriter` fed serialized JointState messages as
    fast as one thread can enqueue them, per compression: sustained messages/s and MB/s (enqueue to
    finalized file) and the compression ratio.
 2. Live: ``biped-recorder`` in its own process records ``--topics N`` JointState topics that this
@@ -50,7 +50,7 @@ def joint_state_payloads(n: int, n_joints: int = 9) -> list[bytes]:
 
 
 def bench_writer(n_messages: int, n_topics: int) -> None:
-    from biped_ros.bag_writer import BagWriter
+    from biped_bag.writer import BagWriter
 
     payloads = joint_state_payloads(2000)
     print(f"== writer only: {n_messages} JointState messages ({len(payloads[0])} B each) on {n_topics} topics")
@@ -86,7 +86,7 @@ def bench_live(rate: float, n_topics: int, duration: float, executor: str, domai
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
 
-    from biped_ros.bag import open_bag
+    from biped_bag.bag import open_bag
 
     topics = [f"/bench/t{i}" for i in range(n_topics)]
     payloads = joint_state_payloads(1000)
@@ -94,7 +94,7 @@ def bench_live(rate: float, n_topics: int, duration: float, executor: str, domai
     with tempfile.TemporaryDirectory() as tmp:
         bag_dir = Path(tmp) / "bag"
         rec = subprocess.Popen(
-            [sys.executable, "-m", "biped_ros.recorder", "--bag", str(bag_dir), "--stats", "--executor", executor,
+            [sys.executable, "-m", "biped_bag.recorder", "--bag", str(bag_dir), "--stats", "--executor", executor,
              "--topics", *topics, "--no-parameter-snapshot"],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )

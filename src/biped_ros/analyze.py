@@ -6,7 +6,7 @@ Command line (console script ``biped-analyze``, or ``python -m biped_ros.analyze
                       [--section {impact,sample}] [--transient N] [--floor-factor F]
                       [--predicted-rho RHO] [--normal-force]
 
-It reads the bag (:func:`biped_ros.run_reader.read_run`) and reports (``--json``: one JSON object on
+It reads the bag (:func:`biped_bag.run_reader.read_run`) and reports (``--json``: one JSON object on
 stdout, keys below; otherwise a text summary):
 
 ``steps``
@@ -22,7 +22,7 @@ stdout, keys below; otherwise a text summary):
 ``predicted_rho``, ``rate_over_predicted``
     the tuner's prediction for the recorded gains when given with ``--predicted-rho`` (else null);
 ``gain_changes``, ``gains_at_start``
-    accepted gain-parameter changes of the controllers (:func:`biped_ros.bag.parameter_history`), with
+    accepted gain-parameter changes of the controllers (:func:`biped_bag.bag.parameter_history`), with
     the sim time at which the recorder received them and the first stride run entirely under them
     (gains are applied at the next impact); the gain values at the start of the recording;
 ``peak_torques``
@@ -50,7 +50,7 @@ from biped_core.gains import LocalGains
 from biped_core.layout import HUMAN, NX, PROSTHESIS, Stance
 from biped_core.stride_analysis import DEFAULT_TRANSIENT, FLOOR_FACTOR, MIN_STRIDES, analyze_strides, normal_forces, stance_changes
 
-from .run_reader import RecordedRun, read_run
+from biped_bag.run_reader import RecordedRun, read_run
 from .stamps import NS_PER_S
 from .topics import NODE_OF_SUBSYSTEM
 

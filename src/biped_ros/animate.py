@@ -48,7 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.npz is not None:
             traj = load_trajectory(args.npz)
         else:
-            from .run_reader import read_run
+            from biped_bag.run_reader import read_run
 
             traj = read_run(args.bag, parameters=False).trajectory(model)
         info = animate(

@@ -16,12 +16,12 @@ with a message naming it. Ctrl-C / SIGTERM stop every child.
 
 Recording
 ---------
-Every run is recorded (:mod:`biped_ros.recorder`) unless ``--no-bag`` is given: into ``--bag DIR``, or
+Every run is recorded (:mod:`biped_bag.recorder`) unless ``--no-bag`` is given: into ``--bag DIR``, or
 by default into ``ros2_ws/bags/<UTC time>`` (``$BIPED_BAG_ROOT/<UTC time>`` when that variable is set).
 The recorder starts first and the simulator does not publish tick 0 before it subscribes to every topic
 of the graph. However the run ends -- normally, on SIGINT/SIGTERM, or because a child died -- the
 recorder is stopped last with SIGINT and up to :data:`RECORDER_GRACE` s to finalize the bag; if it
-could not (it was killed), the launcher recovers the bag itself (:func:`biped_ros.bag.recover`). The
+could not (it was killed), the launcher recovers the bag itself (:func:`biped_bag.bag.recover`). The
 last lines printed say where the bag is and how many messages it holds.
 
 Gains and the tuner
@@ -29,7 +29,7 @@ Gains and the tuner
 ``--gains tuned`` (the default) starts both controllers with ``ros2_ws/config/tuned.yaml`` (written by
 ``bmi-tune``: the paper's BMI plus the transient refinement), ``initial`` with xi0
 (:func:`biped_core.gains.initial_gains`), ``FILE`` with a parameter YAML. ``--tune-after N`` also starts
-the tuner node (:mod:`bmi_tuner.node`): it loads the tuned gains (``--tune-live``: runs the BMI at
+the tuner node (:mod:`bmi_tuner_node.node`): it loads the tuned gains (``--tune-live``: runs the BMI at
 start-up instead; minutes, and the simulator waits for it), watches the stance on ``/gait/phase``
 (nothing else), and pushes them to both controllers once step N has begun; the controllers apply them
 at the impact that ends step N, so steps N+1, ... walk with the tuned gains. The summary says when the
@@ -106,7 +106,7 @@ NODE_MODULES = {
     HUMAN_NODE: "human_controller_node",
     PROSTHESIS_NODE: "prosthesis_controller_node",
     SIM_NODE: "biped_sim_node",
-    TUNER_NODE: "bmi_tuner.node",
+    TUNER_NODE: "bmi_tuner_node.node",
 }
 REPO = Path(__file__).resolve().parents[2]
 #: ``--gains`` names and their files (``initial``: the controllers' declared defaults, xi0).
@@ -128,9 +128,9 @@ class Interrupted(Exception):
 
 # --- recording --------------------------------------------------------------------------------------
 
-#: Node name of the bag recorder (``biped_ros.recorder``); the simulator waits for it before tick 0.
+#: Node name of the bag recorder (``biped_bag.recorder``); the simulator waits for it before tick 0.
 RECORDER_NODE = "recorder"
-RECORDER_MODULE = "biped_ros.recorder"
+RECORDER_MODULE = "biped_bag.recorder"
 
 
 def default_bag_root(env: dict | None = None) -> Path:
@@ -199,10 +199,10 @@ def perturbation_vector(args) -> list[float]:
 def finalize_bag(bag_dir: str, recorder_code: int | None) -> str:
     """Make sure the recorded bag is readable; return the line that says where it is.
 
-    A bag whose recorder did not finalize it (killed, or died) is recovered (:func:`biped_ros.bag.recover`).
+    A bag whose recorder did not finalize it (killed, or died) is recovered (:func:`biped_bag.bag.recover`).
     """
-    from .bag import open_bag, recover
-    from .bag_errors import BagIncompleteError, BagNotFoundError
+    from biped_bag.bag import open_bag, recover
+    from biped_bag.errors import BagIncompleteError, BagNotFoundError
 
     how = "finalized by the recorder"
     try:

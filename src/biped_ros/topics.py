@@ -50,7 +50,7 @@ HUMAN_NODE = HUMAN_EFFORT_COMMAND.publisher
 PROSTHESIS_NODE = PROSTHESIS_EFFORT_COMMAND.publisher
 CONTROLLER_NODES = (HUMAN_NODE, PROSTHESIS_NODE)
 assert set(CONTROLLER_NODES) == set(ALLOWED_SUBSCRIPTIONS), "layout: controller nodes and ALLOWED_SUBSCRIPTIONS disagree"
-#: The BMI tuner node (:mod:`bmi_tuner.node`) and the topics it subscribes to.
+#: The BMI tuner node (:mod:`bmi_tuner_node.node`) and the topics it subscribes to.
 (TUNER_NODE,) = TUNER_SUBSCRIPTIONS
 TUNER_TOPICS: tuple[Topic, ...] = tuple(topic(name) for name in sorted(TUNER_SUBSCRIPTIONS[TUNER_NODE]))
 
@@ -192,11 +192,11 @@ def create_subscription(node, t: Topic, callback, *, best_effort: bool = False, 
     """``node.create_subscription`` for a topic of the table, with its message class and :func:`qos`
     (``best_effort``: a best-effort reader; see the module docstring).
 
-    ``fast_decode``: for the types :mod:`biped_ros.cdr` decodes (``JointState``, ``Imu``), subscribe
+    ``fast_decode``: for the types :mod:`biped_bag.cdr` decodes (``JointState``, ``Imu``), subscribe
     raw and hand ``callback`` a read-only view of the message decoded from its CDR bytes instead of an
     rclpy message (the same field values, several times cheaper per message); other types are
     subscribed as usual. Same topic, type and QoS either way."""
-    from .cdr import decoder
+    from biped_bag.cdr import decoder
 
     cls = message_class(t.msg_type)
     decode = decoder(t.msg_type, cls) if fast_decode else None

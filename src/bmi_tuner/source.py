@@ -4,7 +4,7 @@
 ``ros2_ws/config/tuned.yaml``); :func:`tune_now` runs the paper's iterative BMI
 (:func:`bmi_tuner.biped.tune_biped`) from xi0 and, optionally, the transient refinement
 (:func:`bmi_tuner.biped.refine_biped`, an extension beyond the paper), as ``bmi-tune`` does. Both return
-a :class:`TunedGains`; the node (:mod:`bmi_tuner.node`) only pushes it.
+a :class:`TunedGains`; the node (:mod:`bmi_tuner_node.node`) only pushes it.
 """
 
 from __future__ import annotations

@@ -17,23 +17,23 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import deserialize_message, serialize_message
 
 from biped_core.layout import TOPICS
-from biped_ros.bag import main as bag_main
-from biped_ros.bag import open_bag, parameter_history, parameters_at, recover, scan_mcap
-from biped_ros.bag_errors import BagExistsError, BagFormatError, BagIncompleteError, BagNotFoundError, MessageTypeError
-from biped_ros.bag_format import (
+from biped_bag.bag import main as bag_main
+from biped_bag.bag import open_bag, parameter_history, parameters_at, recover, scan_mcap
+from biped_bag.errors import BagExistsError, BagFormatError, BagIncompleteError, BagNotFoundError, MessageTypeError
+from biped_bag.format import (
     DEFINITION_SEPARATOR,
     PARAMETER_EVENT_TYPE,
     PARAMETER_SNAPSHOT_TOPIC,
     import_message_class,
     message_definition,
     msg_dependencies,
-    qos_from_dict,
     qos_profiles_from_yaml,
     qos_to_dict,
     read_metadata,
     type_description_hash,
 )
-from biped_ros.bag_writer import BagWriter
+from biped_bag.qos import qos_from_dict
+from biped_bag.writer import BagWriter
 
 from .conftest import REPO
 
@@ -245,7 +245,7 @@ def test_cli_info_and_errors(tmp_path, capsys):
     assert bag_main(["info", str(tmp_path / "nope")]) == 2
     assert "nope" in capsys.readouterr().err
     # the console script itself (as an operator runs it)
-    r = subprocess.run([sys.executable, "-m", "biped_ros.bag", "info", str(tmp_path / "nope")],
+    r = subprocess.run([sys.executable, "-m", "biped_bag.bag", "info", str(tmp_path / "nope")],
                        capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 2 and "BagNotFoundError" in r.stderr and "nope" in r.stderr
 
@@ -352,7 +352,7 @@ def test_bag_dir_copy_is_self_contained(tmp_path):
 
 
 def test_player_cli_errors_name_the_bag(tmp_path, capsys):
-    from biped_ros.bag_player import main as play_main
+    from biped_bag.player import main as play_main
 
     assert play_main([str(tmp_path / "missing_bag")]) == 2
     assert "BagNotFoundError" in capsys.readouterr().err
@@ -361,3 +361,14 @@ def test_player_cli_errors_name_the_bag(tmp_path, capsys):
     assert play_main([str(tmp_path / "unfinished")]) == 2
     err = capsys.readouterr().err
     assert "unfinished" in err and "biped-bag recover" in err
+
+
+def test_format_and_readers_never_import_rclpy():
+    """The pure-Python layers of :mod:`biped_bag` (format, CDR, writer, reader) load without rclpy."""
+    code = (
+        "import sys, biped_bag.format, biped_bag.cdr, biped_bag.writer, biped_bag.bag, biped_bag.errors; "
+        "bad = sorted(m for m in sys.modules if m == 'rclpy' or m.startswith('rclpy.')); "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr

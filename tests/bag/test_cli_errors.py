@@ -11,11 +11,11 @@ import sys
 import pytest
 from rclpy.serialization import serialize_message
 
-from biped_ros.bag import main as bag_main
-from biped_ros.bag import open_bag
-from biped_ros.bag_format import PARAMETER_EVENT_TYPE, import_message_class
-from biped_ros.bag_player import main as play_main
-from biped_ros.bag_writer import BagWriter
+from biped_bag.bag import main as bag_main
+from biped_bag.bag import open_bag
+from biped_bag.format import PARAMETER_EVENT_TYPE, import_message_class
+from biped_bag.player import main as play_main
+from biped_bag.writer import BagWriter
 
 from .conftest import REPO
 
@@ -107,7 +107,7 @@ def test_biped_bag_errors_name_the_bag_and_exit_2(bags, capsys, case, command, e
 
 def test_the_console_script_prints_no_traceback(bags):
     for case in ("damaged", "garbage_metadata", "truncated"):
-        r = subprocess.run([sys.executable, "-m", "biped_ros.bag", "params", str(bags[case])], capture_output=True, text=True, cwd=REPO)
+        r = subprocess.run([sys.executable, "-m", "biped_bag.bag", "params", str(bags[case])], capture_output=True, text=True, cwd=REPO)
         assert r.returncode == 2 and "Traceback" not in r.stderr and case in r.stderr, r.stderr
 
 

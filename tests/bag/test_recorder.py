@@ -14,8 +14,8 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
 from biped_core.layout import TOPICS, topic
-from biped_ros.bag import open_bag, parameter_history, parameters_at, scan_mcap
-from biped_ros.bag_format import PARAMETER_SNAPSHOT_TOPIC, import_message_class
+from biped_bag.bag import open_bag, parameter_history, parameters_at, scan_mcap
+from biped_bag.format import PARAMETER_SNAPSHOT_TOPIC, import_message_class
 
 from .conftest import REPO, publish_at_rate, ros_env, wait_until
 from .test_bag_format import check_metadata_matches_summary
@@ -32,7 +32,7 @@ CLOCK = next(t.name for t in TOPICS if t.msg_type == "rosgraph_msgs/msg/Clock")
 
 
 def recorder_args(bag_dir, *extra):
-    return ["-m", "biped_ros.recorder", "--bag", str(bag_dir), *extra]
+    return ["-m", "biped_bag.recorder", "--bag", str(bag_dir), *extra]
 
 
 def make_publishers(node, names, qos=PUB_QOS):
@@ -140,7 +140,7 @@ def test_sigkill_leaves_readable_chunks_and_recover(ros, spawn, tmp_path):
     # complete chunks hold a gap-free prefix of the stream; at most ~flush-period + chunk of it is lost
     assert ticks == list(range(len(ticks)))
     assert n - 600 <= len(ticks) <= n, (len(ticks), n)
-    r = subprocess.run([sys.executable, "-m", "biped_ros.bag", "recover", str(bag_dir)],
+    r = subprocess.run([sys.executable, "-m", "biped_bag.bag", "recover", str(bag_dir)],
                        capture_output=True, text=True, cwd=REPO, env=ros_env(ros.domain))
     assert r.returncode == 0, r.stderr
     bag = open_bag(bag_dir)

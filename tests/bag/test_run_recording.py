@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from biped_ros.bag import open_bag, parameter_history, parameters_at
+from biped_bag.bag import open_bag, parameter_history, parameters_at
 
 from .conftest import REPO, ros_env
 

@@ -16,9 +16,9 @@ from rclpy.serialization import serialize_message
 
 from biped_core.layout import HUMAN, NQ, NX, PROSTHESIS, Stance
 from biped_core.measurements import PhaseMeasurement
-from biped_ros.bag import open_bag
-from biped_ros.bag_format import PARAMETER_EVENT_TYPE, PARAMETER_SNAPSHOT_TOPIC
-from biped_ros.bag_writer import BagWriter
+from biped_bag.bag import open_bag
+from biped_bag.format import PARAMETER_EVENT_TYPE, PARAMETER_SNAPSHOT_TOPIC
+from biped_bag.writer import BagWriter
 from biped_ros.conversions import effort_command_to_msg, phase_to_msg, state_to_msg
 from biped_ros.topics import BIPED_MARKERS, BIPED_STATE, COMMAND_TOPIC, GAIT_PHASE, PROSTHESIS_NODE
 
@@ -141,7 +141,8 @@ def test_default_x_star_is_the_shipped_gaits(synthetic_bag, capsys):
 
 
 def test_fast_joint_state_parser_equals_the_generic_decoder(synthetic_bag):
-    from biped_ros.run_reader import _decoded_joint_state, parse_joint_state_cdr
+    from biped_bag.cdr import decode_joint_state
+    from biped_bag.run_reader import joint_state_tuple
 
     bag = open_bag(synthetic_bag[0])
     topics = [BIPED_STATE.name, GAIT_PHASE.name] + [t.name for t in COMMAND_TOPIC.values()]
@@ -149,7 +150,7 @@ def test_fast_joint_state_parser_equals_the_generic_decoder(synthetic_bag):
     decoded = list(bag.messages(topics))
     assert len(raw) == len(decoded) > 0
     for (_, _, data), (_, _, msg) in zip(raw, decoded):
-        a, b = parse_joint_state_cdr(data), _decoded_joint_state(msg)
+        a, b = joint_state_tuple(decode_joint_state(data)), joint_state_tuple(msg)
         assert a[:3] == b[:3]
         for x, y in zip(a[3:], b[3:]):
             assert x.tobytes() == y.tobytes()
@@ -236,7 +237,7 @@ def _record_one_step(tmp, attempt):
     bag_dir, summary_file = tmp / f"bag{attempt}", tmp / f"summary{attempt}.json"
     group = ProcessGroup(env, grace=5.0)
     try:
-        rec = group.start("recorder", [sys.executable, "-m", "biped_ros.recorder", "--bag", str(bag_dir)], log_path=str(tmp / "rec.log"))
+        rec = group.start("recorder", [sys.executable, "-m", "biped_bag.recorder", "--bag", str(bag_dir)], log_path=str(tmp / "rec.log"))
         for name in (HUMAN_NODE, PROSTHESIS_NODE):
             group.start(name, [sys.executable, "-m", NODE_MODULES[name]], log_path=str(tmp / f"{name}.log"))
         sim = group.start(
@@ -300,7 +301,7 @@ def test_real_run_impact_is_reproduced_from_the_recorded_tick_and_commands(recor
     """The impact method on recorded data: x+ of the simulator's impact (here onto the left foot) from
     the last right-stance tick and its commands, to round-off."""
     from biped_core.stride_analysis import section_states
-    from biped_ros.run_reader import read_run
+    from biped_bag.run_reader import read_run
 
     bag_dir, summary, _ = recorded_run
     tk = read_run(bag_dir, parameters=False).ticks()
@@ -313,7 +314,7 @@ def test_real_run_impact_is_reproduced_from_the_recorded_tick_and_commands(recor
 def test_real_run_markers_are_recorded_at_their_rate(recorded_run, model):
     from biped_core.visual import stance_foot_positions
     from biped_ros.markers import NAMESPACES, SPHERE_POINTS
-    from biped_ros.run_reader import read_run
+    from biped_bag.run_reader import read_run
 
     bag_dir, summary, _ = recorded_run
     bag = open_bag(bag_dir)

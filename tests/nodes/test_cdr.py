@@ -1,4 +1,4 @@
-"""The raw-subscription decoders of :mod:`biped_ros.cdr` against rclpy's own deserializer: every field
+"""The raw-subscription decoders of :mod:`biped_bag.cdr` against rclpy's own deserializer: every field
 bit for bit, for awkward floats, empty and odd-length arrays and strings; other bytes fall back to the
 real message class."""
 
@@ -11,7 +11,7 @@ import pytest
 
 pytestmark = pytest.mark.ros
 
-cdr = pytest.importorskip("biped_ros.cdr")
+cdr = pytest.importorskip("biped_bag.cdr")
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 

@@ -28,7 +28,7 @@ def _leaves(node):
 
 def _resolve(msg_type: str, fields: str) -> str:
     """The ROS type at the end of a Foxglove message path like ``position[0]`` or ``angular_velocity.x``."""
-    from biped_ros.bag_format import import_message_class
+    from biped_bag.format import import_message_class
 
     typ = msg_type
     for part in fields.split("."):

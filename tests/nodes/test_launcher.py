@@ -39,7 +39,7 @@ def bag_line(out: str) -> str:
 
 def the_bag(env):
     """The one bag directory written under ``BIPED_BAG_ROOT``, opened."""
-    from biped_ros.bag import open_bag
+    from biped_bag.bag import open_bag
 
     dirs = list(Path(env["BIPED_BAG_ROOT"]).iterdir())
     assert len(dirs) == 1, dirs

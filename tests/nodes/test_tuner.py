@@ -51,7 +51,7 @@ def tuner(ctx, **params):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from bmi_tuner.node import BmiTunerNode
+    from bmi_tuner_node.node import BmiTunerNode
 
     node = BmiTunerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     executor = SingleThreadedExecutor(context=ctx)
@@ -114,7 +114,7 @@ def test_without_the_controllers_the_tuner_times_out_naming_them_and_never_liste
     """With tune_after_steps >= 1 it subscribes to /gait/phase only once the controllers are found (so a
     simulator waiting for that subscription starts only then); without them it gives up after
     service_timeout, naming them."""
-    from bmi_tuner.node import ServicesNotFound
+    from bmi_tuner_node.node import ServicesNotFound
 
     node, executor = tuner(ros_context, tune_after_steps=1, service_timeout=0.3)
     try:

@@ -41,8 +41,8 @@ import numpy as np
 
 from biped_core.layout import ALLOWED_SUBSCRIPTIONS
 
-from .bag import Bag, open_bag, parameter_history
-from .param_files import ParameterFileError, controller_parameters, write_parameter_file
+from biped_bag.bag import Bag, open_bag, parameter_history
+from biped_ros.param_files import ParameterFileError, controller_parameters, write_parameter_file
 
 EXIT_SAME = 0
 EXIT_DIFFERENT = 1
@@ -126,7 +126,7 @@ class CompareResult:
 def _subsystem(node: str):
     from biped_core.layout import SUBSYSTEMS
 
-    from .topics import NODE_OF_SUBSYSTEM
+    from biped_ros.topics import NODE_OF_SUBSYSTEM
 
     for sub in SUBSYSTEMS:
         if NODE_OF_SUBSYSTEM[sub.name] == node:
@@ -138,8 +138,8 @@ def sensor_messages(bag: Bag, node: str) -> list[SensorMessage]:
     """The node's sensor messages (its ``ALLOWED_SUBSCRIPTIONS``) in log-time order, raw, with their stamps."""
     from rclpy.serialization import deserialize_message
 
-    from .stamps import ns_from_stamp
-    from .topics import message_class, topic
+    from biped_ros.stamps import ns_from_stamp
+    from biped_ros.topics import message_class, topic
 
     names = sorted(ALLOWED_SUBSCRIPTIONS[node])
     present = {t.name for t in bag.info.topics if t.message_count > 0}
@@ -156,9 +156,9 @@ def sensor_messages(bag: Bag, node: str) -> list[SensorMessage]:
 
 def recorded_commands(bag: Bag, node: str) -> dict[int, tuple[np.ndarray, str]]:
     """``{stamp: (torques, frame_id)}`` of the node's recorded commands (``stale`` ones left out)."""
-    from .controller_node import STALE_FRAME
-    from .stamps import ns_from_stamp
-    from .topics import command_topic
+    from biped_ros.controller_node import STALE_FRAME
+    from biped_ros.stamps import ns_from_stamp
+    from biped_ros.topics import command_topic
 
     sub = _subsystem(node)
     name = command_topic(sub).name
@@ -212,7 +212,7 @@ def recorded_changes(bag: Bag, node: str, after_ns: int) -> list[tuple[int, dict
 
 def node_parameters(recorded: dict[str, Any], node: str) -> dict[str, Any]:
     """The recorded values the replayed node is started with: its gains and settings (doubles as floats)."""
-    from .param_files import _controller_types
+    from biped_ros.param_files import _controller_types
 
     types = _controller_types(_subsystem(node))
     out = {}
@@ -246,7 +246,7 @@ def compare(
 
     Raises
     ------
-    CompareError, ParameterFileError, biped_ros.bag_errors.* (OSError / ValueError)
+    CompareError, ParameterFileError, biped_bag.errors.* (OSError / ValueError)
         When the replay cannot run.
     """
     import rclpy
@@ -254,11 +254,11 @@ def compare(
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
-    from .conversions import effort_command_from_msg
-    from .launcher import ProcessGroup, describe_returncode
-    from .run_walking import NODE_MODULES
-    from .stamps import ns_from_stamp
-    from .topics import command_topic, create_publisher, qos, sensor_topics, topic
+    from biped_ros.conversions import effort_command_from_msg
+    from biped_ros.launcher import ProcessGroup, describe_returncode
+    from biped_ros.run_walking import NODE_MODULES
+    from biped_ros.stamps import ns_from_stamp
+    from biped_ros.topics import command_topic, create_publisher, qos, sensor_topics, topic
 
     sub = _subsystem(node)
     bag = open_bag(bag_path)
@@ -302,7 +302,7 @@ def compare(
                 got[ns_from_stamp(msg.header.stamp)] = (effort_command_from_msg(sub, msg), msg.header.frame_id)
 
             cmd_topic = command_topic(sub)
-            from .topics import message_class
+            from biped_ros.topics import message_class
 
             cmd_sub = driver.create_subscription(message_class(cmd_topic.msg_type), cmd_topic.name, on_command, qos(1000))
             executor = SingleThreadedExecutor(context=ctx)
@@ -364,7 +364,7 @@ def compare(
                 driver.destroy_node()
             rclpy.try_shutdown(context=ctx)
 
-    from .controller_node import STALE_FRAME
+    from biped_ros.controller_node import STALE_FRAME
 
     replayed = {k: v for k, v in got.items() if v[1] != STALE_FRAME}
     diffs = []
@@ -383,7 +383,7 @@ def compare(
 
 
 def run(args) -> int:
-    """The ``--compare`` mode of ``replay.sh`` (``args`` from :func:`biped_ros.bag_player.build_parser`)."""
+    """The ``--compare`` mode of ``replay.sh`` (``args`` from :func:`biped_bag.player.build_parser`)."""
     try:
         result = compare(
             args.bag,

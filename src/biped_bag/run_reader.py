@@ -1,22 +1,22 @@
 """Read a recorded walking run from a bag into tick-aligned arrays (pure Python: no rclpy needed).
 
-:func:`read_run` opens a bag (:func:`biped_ros.bag.open_bag`) and collects the ``sensor_msgs/JointState``
+:func:`read_run` opens a bag (:func:`biped_bag.bag.open_bag`) and collects the ``sensor_msgs/JointState``
 topics of the node graph that the analysis and the animation use -- ``/biped/state`` (ground truth),
 ``/gait/phase``, ``/human/effort_command``, ``/prosthesis/effort_command`` (names from
 :mod:`biped_ros.topics`) -- plus the parameter history. :meth:`RecordedRun.ticks` aligns them on the
 ground-truth stamps (sim time): t, x, stance (from ``/gait/phase``, the state's frame_id where a phase
 message is missing) and the applied torques u (NaN where a command is missing).
 
-JointState messages are parsed straight from their CDR bytes (little-endian XCDR1, what Fast DDS
-writes: about 3x faster than the generic decoder, which matters for long runs: 2.4 million messages
-for 1000 steps); other encodings go through ``mcap_ros2``. Both give the same numbers
+JointState messages are parsed straight from their CDR bytes by the project's one CDR decoder
+(:func:`biped_bag.cdr.decode_joint_state`: little-endian XCDR1, what Fast DDS writes; about 3x faster
+than the generic decoder, which matters for long runs: 2.4 million messages for 1000 steps); other
+encodings go through ``mcap_ros2``. Both give the same numbers
 (``tests/bag/test_run_tools.py``).
 """
 
 from __future__ import annotations
 
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,11 +26,12 @@ import numpy as np
 from biped_core.layout import HUMAN, NQ, NU, PROSTHESIS, Stance
 from biped_core.visual import Trajectory, stance_foot_positions
 
-from .bag import Bag, ParameterChange, open_bag, parameter_history
-from .bag_errors import BagFormatError
-from .conversions import stance_frame_id
-from .stamps import NS_PER_S
-from .topics import BIPED_STATE, COMMAND_TOPIC, GAIT_PHASE
+from biped_bag.cdr import CdrError, decode_joint_state
+from biped_bag.bag import Bag, ParameterChange, open_bag, parameter_history
+from biped_bag.errors import BagFormatError
+from biped_ros.conversions import stance_frame_id
+from biped_ros.stamps import NS_PER_S
+from biped_ros.topics import BIPED_STATE, COMMAND_TOPIC, GAIT_PHASE
 
 _STANCE_OF_FRAME = {stance_frame_id(s): int(s) for s in Stance}
 
@@ -70,62 +71,17 @@ class JointStateSeries:
         return int(self.stamp_ns.size)
 
 
-def parse_joint_state_cdr(data: bytes) -> tuple[int, str, list[str], np.ndarray, np.ndarray, np.ndarray]:
-    """(stamp_ns, frame_id, names, position, velocity, effort) of a CDR-serialized JointState.
-
-    Little-endian XCDR1 only (encapsulation ``00 01``): alignment relative to the payload after the
-    4-byte encapsulation header, 8-byte alignment of float64 sequence elements.
-
-    Raises
-    ------
-    ValueError
-        For another encapsulation or a truncated message.
-    """
-    if len(data) < 4 or data[0] != 0 or data[1] != 1:
-        raise ValueError("not little-endian CDR")
-    unpack = struct.unpack_from
-    off = 4
-    sec, nsec = unpack("<iI", data, off)
-    off += 8
-    (n,) = unpack("<I", data, off)
-    off += 4
-    frame_id = data[off : off + n - 1].decode() if n else ""
-    off += n
-    off += (-(off - 4)) % 4
-    (count,) = unpack("<I", data, off)
-    off += 4
-    names = []
-    for _ in range(count):
-        off += (-(off - 4)) % 4
-        (n,) = unpack("<I", data, off)
-        off += 4
-        names.append(data[off : off + n - 1].decode())
-        off += n
-    arrays = []
-    for _ in range(3):
-        off += (-(off - 4)) % 4
-        (n,) = unpack("<I", data, off)
-        off += 4
-        if n:
-            off += (-(off - 4)) % 8
-            if off + 8 * n > len(data):
-                raise ValueError("truncated float64 sequence")
-            arrays.append(np.frombuffer(data, "<f8", n, off))
-            off += 8 * n
-        else:
-            arrays.append(np.zeros(0))
-    return sec * NS_PER_S + nsec, frame_id, names, arrays[0], arrays[1], arrays[2]
-
-
-def _decoded_joint_state(msg: Any) -> tuple[int, str, list[str], np.ndarray, np.ndarray, np.ndarray]:
+def joint_state_tuple(msg: Any) -> tuple[int, str, list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """(stamp_ns, frame_id, names, position, velocity, effort) of a JointState message or of its
+    :class:`biped_bag.cdr.JointStateView` (the same attributes)."""
     st = msg.header.stamp
     return (
         int(st.sec) * NS_PER_S + int(st.nanosec),
         str(msg.header.frame_id),
         list(msg.name),
-        np.asarray(msg.position, float),
-        np.asarray(msg.velocity, float),
-        np.asarray(msg.effort, float),
+        np.array(msg.position, dtype=float),
+        np.array(msg.velocity, dtype=float),
+        np.array(msg.effort, dtype=float),
     )
 
 
@@ -147,11 +103,12 @@ def read_joint_states(bag: Bag, topic: str) -> JointStateSeries:
     decoder = None
     for k, (_t, log_ns, data) in enumerate(bag.messages([topic], raw=True)):
         try:
-            parsed = parse_joint_state_cdr(data)
-        except (ValueError, struct.error, UnicodeDecodeError):
+            view = decode_joint_state(data)
+        except CdrError:
             if decoder is None:
                 decoder = _generic_decoder(bag, topic)
-            parsed = _decoded_joint_state(decoder(data))
+            view = decoder(data)
+        parsed = joint_state_tuple(view)
         stamp, frame, nm, pos, vel, eff = parsed
         if names is None:
             names, lengths = tuple(nm), (pos.size, vel.size, eff.size)
@@ -219,7 +176,7 @@ class RecordedRun:
     commands : dict
         ``{"human": JointStateSeries, "prosthesis": JointStateSeries}`` of the effort commands (may be empty).
     parameter_changes : list of ParameterChange
-        :func:`biped_ros.bag.parameter_history`.
+        :func:`biped_bag.bag.parameter_history`.
     """
 
     path: Path
@@ -291,8 +248,8 @@ def read_run(path: str | os.PathLike[str], *, parameters: bool = True) -> Record
 
     Raises
     ------
-    biped_ros.bag_errors.BagNotFoundError, BagIncompleteError, BagFormatError
-        From :func:`biped_ros.bag.open_bag` (missing, unfinished or unreadable bag).
+    biped_bag.errors.BagNotFoundError, BagIncompleteError, BagFormatError
+        From :func:`biped_bag.bag.open_bag` (missing, unfinished or unreadable bag).
     RunDataError
         If the bag has no ``/biped/state`` messages, or a message has the wrong layout.
     """

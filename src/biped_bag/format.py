@@ -1,4 +1,5 @@
-"""The rosbag2 (Jazzy) bag layout, written and read without rosbag2: pure Python, no rclpy needed.
+"""The rosbag2 (Jazzy) bag layout, written and read without rosbag2: pure Python, it never imports rclpy
+(the rclpy side of QoS profiles is :func:`biped_bag.qos.qos_from_dict`).
 
 A bag is a directory ``NAME/`` holding ``metadata.yaml`` and one MCAP file ``NAME_0.mcap``, as
 ``ros2 bag record -s mcap`` writes it:
@@ -69,7 +70,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
 
-from biped_ros.bag_errors import BagFormatError, BagIncompleteError, BagNotFoundError, MessageTypeError
+from biped_bag.errors import BagFormatError, BagIncompleteError, BagNotFoundError, MessageTypeError
 
 METADATA_FILENAME = "metadata.yaml"
 METADATA_VERSION = 9  # rosbag2 metadata format of Jazzy
@@ -80,7 +81,7 @@ MCAP_PROFILE = "ros2"
 ROS_DISTRO = "jazzy"
 DEFINITION_SEPARATOR = "=" * 80
 #: Topic on which the recorder stores the parameter values of every node at the time it discovers it
-#: (rcl_interfaces/msg/ParameterEvent, all values in ``new_parameters``); see :mod:`biped_ros.recorder`.
+#: (rcl_interfaces/msg/ParameterEvent, all values in ``new_parameters``); see :mod:`biped_bag.recorder`.
 PARAMETER_SNAPSHOT_TOPIC = "/recorder/parameters"
 PARAMETER_EVENT_TYPE = "rcl_interfaces/msg/ParameterEvent"
 
@@ -92,7 +93,7 @@ _PRIMITIVE_TYPES = frozenset(
 )
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 #: rmw's "infinite" duration (RMW_DURATION_INFINITE), as rosbag2 writes it.
-_INFINITE_NS = 2**63 - 1
+INFINITE_NS = 2**63 - 1
 
 
 # --- message type names and definitions --------------------------------------------------------------
@@ -271,11 +272,11 @@ def import_message_class(type_name: str) -> type:
 
 
 def _duration_to_dict(ns: int) -> dict[str, int]:
-    ns = min(int(ns), _INFINITE_NS)
+    ns = min(int(ns), INFINITE_NS)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def _duration_from_dict(d: Mapping[str, Any]) -> int:
+def duration_from_dict(d: Mapping[str, Any]) -> int:
     return int(d.get("sec", 0)) * 1_000_000_000 + int(d.get("nsec", 0))
 
 
@@ -297,65 +298,6 @@ def qos_to_dict(profile: Any) -> dict[str, Any]:
         "liveliness_lease_duration": _duration_to_dict(profile.liveliness_lease_duration.nanoseconds),
         "avoid_ros_namespace_conventions": bool(profile.avoid_ros_namespace_conventions),
     }
-
-
-def qos_from_dict(d: Mapping[str, Any], depth: int | None = None) -> Any:
-    """An ``rclpy.qos.QoSProfile`` from a profile of :func:`qos_to_dict` (integers of metadata <= 8 too).
-
-    Parameters
-    ----------
-    d : mapping
-        The profile.
-    depth : int, optional
-        Overrides the history (``keep_last`` with this depth), as a player does: the recorded history of
-        the publishers says nothing about what a replay needs.
-    """
-    from rclpy.duration import Duration
-    from rclpy.qos import (
-        QoSDurabilityPolicy,
-        QoSHistoryPolicy,
-        QoSLivelinessPolicy,
-        QoSProfile,
-        QoSReliabilityPolicy,
-    )
-
-    def policy(enum: Any, value: Any, fallback: Any) -> Any:
-        if isinstance(value, int):
-            return enum(value)
-        for member in enum:
-            if member.short_key == str(value):
-                return member
-        return fallback
-
-    history = policy(QoSHistoryPolicy, d.get("history", "keep_last"), QoSHistoryPolicy.KEEP_LAST)
-    hist_depth = int(d.get("depth", 10))
-    if depth is not None or history not in (QoSHistoryPolicy.KEEP_LAST, QoSHistoryPolicy.KEEP_ALL):
-        history, hist_depth = QoSHistoryPolicy.KEEP_LAST, int(depth if depth is not None else max(hist_depth, 10))
-
-    def dur(key: str) -> Duration:
-        ns = _duration_from_dict(d.get(key, {}))
-        return Duration(nanoseconds=min(ns, _INFINITE_NS))
-
-    reliability = policy(QoSReliabilityPolicy, d.get("reliability", "reliable"), QoSReliabilityPolicy.RELIABLE)
-    durability = policy(QoSDurabilityPolicy, d.get("durability", "volatile"), QoSDurabilityPolicy.VOLATILE)
-    liveliness = policy(QoSLivelinessPolicy, d.get("liveliness", "automatic"), QoSLivelinessPolicy.AUTOMATIC)
-    if reliability == QoSReliabilityPolicy.UNKNOWN:
-        reliability = QoSReliabilityPolicy.RELIABLE
-    if durability == QoSDurabilityPolicy.UNKNOWN:
-        durability = QoSDurabilityPolicy.VOLATILE
-    if liveliness == QoSLivelinessPolicy.UNKNOWN:
-        liveliness = QoSLivelinessPolicy.AUTOMATIC
-    return QoSProfile(
-        history=history,
-        depth=hist_depth,
-        reliability=reliability,
-        durability=durability,
-        deadline=dur("deadline"),
-        lifespan=dur("lifespan"),
-        liveliness=liveliness,
-        liveliness_lease_duration=dur("liveliness_lease_duration"),
-        avoid_ros_namespace_conventions=bool(d.get("avoid_ros_namespace_conventions", False)),
-    )
 
 
 def qos_profiles_to_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:

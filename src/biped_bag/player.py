@@ -1,6 +1,6 @@
 """The ``player`` node: republish a bag's messages with their recorded timing (``ros2_ws/replay.sh``).
 
-Command line (``./ros2_ws/replay.sh`` or ``python -m biped_ros.bag_player``)::
+Command line (``./ros2_ws/replay.sh`` or ``python -m biped_bag.player``)::
 
     replay.sh BAG [--rate R] [--topics T [T ...]] [--loop] [--depth N]
               [--wait-for-subscribers S] [--delay S] [--ros-args ...]
@@ -9,7 +9,7 @@ Command line (``./ros2_ws/replay.sh`` or ``python -m biped_ros.bag_player``)::
 
 With ``--compare`` the bag is not played into the current graph: one controller node is re-driven from
 it in a fresh domain and its commands are compared with the recorded ones
-(:mod:`biped_ros.replay_compare`; exit 0 identical, 1 different, 2 error). Otherwise:
+(:mod:`biped_bag.replay_compare`; exit 0 identical, 1 different, 2 error). Otherwise:
 
 * Messages are published in log-time order, message ``i`` at ``t0 + (log_time_i - log_time_0) / R``
   (wall clock), as the recorded CDR bytes (raw publishing: nothing is re-serialized).
@@ -36,9 +36,10 @@ import time
 from typing import Any, Sequence
 
 from biped_core.layout import ALLOWED_SUBSCRIPTIONS
-from biped_ros.bag import Bag, open_bag
-from biped_ros.bag_errors import BagArgumentError, MessageTypeError
-from biped_ros.bag_format import PARAMETER_SNAPSHOT_TOPIC, TopicInfo, import_message_class, qos_from_dict
+from biped_bag.bag import Bag, open_bag
+from biped_bag.errors import BagArgumentError, MessageTypeError
+from biped_bag.format import PARAMETER_SNAPSHOT_TOPIC, TopicInfo, import_message_class
+from biped_bag.qos import qos_from_dict
 
 DEFAULT_DEPTH = 1000
 _SLEEP_SLICE = 0.05  # s: longest uninterrupted sleep, so that Ctrl-C is handled promptly
@@ -173,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth", type=int, default=DEFAULT_DEPTH, help=f"keep-last depth of the publishers ({DEFAULT_DEPTH})")
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S", help="wait up to S s for a subscriber on every topic")
     p.add_argument("--delay", type=float, default=0.0, metavar="S", help="sleep S s after creating the publishers")
-    g = p.add_argument_group("controller regression replay (biped_ros.replay_compare)")
+    g = p.add_argument_group("controller regression replay (biped_bag.replay_compare)")
     g.add_argument("--compare", metavar="NODE", choices=sorted(ALLOWED_SUBSCRIPTIONS),
                    help="re-drive this controller node alone from the bag and compare its commands with the recorded ones")
     g.add_argument("--params", metavar="FILE", help="with --compare: parameters (e.g. gains) over the recorded ones")
@@ -192,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(["replay.sh", *argv])[1:])
     if args.compare:
-        from biped_ros.replay_compare import run as run_compare
+        from biped_bag.replay_compare import run as run_compare
 
         if args.loop or args.topics or args.rate != 1.0:
             print("replay: --compare drives the node in lockstep: --rate, --topics and --loop do not apply", file=sys.stderr)

@@ -1,6 +1,7 @@
 """The tuner node ``bmi_tuner``: gets tuned gains and sets them on both controllers through their parameter services.
 
-The only module of :mod:`bmi_tuner` that imports rclpy; the gains come from :mod:`bmi_tuner.source`:
+A thin rclpy shell (package :mod:`bmi_tuner_node`; :mod:`bmi_tuner` stays ROS-free); the gains come from
+:mod:`bmi_tuner.source`:
 
 * ``source: cache`` (default) -- the parameter YAML ``gains_file`` written by ``bmi-tune``
   (default ``ros2_ws/config/tuned.yaml``: the paper's BMI plus the transient refinement);
@@ -52,7 +53,7 @@ from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
 from biped_ros.stamps import ns_from_stamp, seconds
 from biped_ros.topics import CONTROLLER_NODES, GAIT_PHASE, HUMAN_NODE, TUNER_NODE, TUNER_TOPICS, create_subscription
 
-from .source import DEFAULT_TUNED_FILE, SOURCES, TuningFailed, load_cached, tune_now
+from bmi_tuner.source import DEFAULT_TUNED_FILE, SOURCES, TuningFailed, load_cached, tune_now
 
 EXIT_REJECTED = 1
 EXIT_NOT_FOUND = 3
@@ -261,7 +262,7 @@ class BmiTunerNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point of ``biped-tuner`` / ``python -m bmi_tuner.node``."""
+    """Entry point of ``biped-tuner`` / ``python -m bmi_tuner_node.node``."""
     from rclpy.executors import ExternalShutdownException
 
     from biped_ros.spin import spin_until_shutdown

@@ -13,6 +13,9 @@ Only plain little-endian CDR (the encapsulation rmw_fastrtps uses) is decoded he
 encapsulation, or bytes that do not parse to the buffer's length (up to its padding), are handed to
 ``rclpy.serialization.deserialize_message`` (the real message class), so a decoder can only ever be
 faster, never different. ``tests/nodes/test_cdr.py`` checks the views against rclpy's messages.
+
+This is the project's one CDR decoder: the nodes' raw subscriptions (:func:`decoder`) and the bag
+reader (:mod:`biped_bag.run_reader`) both use it.
 """
 
 from __future__ import annotations
@@ -75,8 +78,12 @@ class ImuView(NamedTuple):
     linear_acceleration_covariance: tuple
 
 
-class _Malformed(Exception):
-    pass
+class CdrError(ValueError):
+    """Bytes that are not plain little-endian CDR of the expected type (another encapsulation, truncated,
+    or longer than the message); decode them with ``rclpy.serialization.deserialize_message`` or
+    ``mcap_ros2`` instead."""
+
+
 
 
 def _align(off: int, n: int) -> int:
@@ -89,7 +96,7 @@ def _string(buf, off: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(buf, off)
     off += 4
     if n == 0 or off + n > len(buf) or buf[off + n - 1] != 0:
-        raise _Malformed
+        raise CdrError("malformed CDR string (length or terminating NUL)")
     return bytes(buf[off : off + n - 1]).decode("utf-8"), off + n
 
 
@@ -108,7 +115,7 @@ def _doubles(buf, off: int) -> tuple[array.array, int]:
         off = _align(off, 8)
         end = off + 8 * n
         if end > len(buf):
-            raise _Malformed
+            raise CdrError("truncated float64 sequence")
         out.frombytes(bytes(buf[off:end]))
         off = end
     return out, off
@@ -122,12 +129,26 @@ _SLACK = 16
 def _end(buf, off: int) -> None:
     """The parse must end at the buffer's end, up to :data:`_SLACK` bytes of padding."""
     if not (0 <= len(buf) - off <= _SLACK):
-        raise _Malformed
+        raise CdrError("bytes do not parse to the buffer length")
 
 
 def decode_joint_state(buf) -> JointStateView:
+    """The :class:`JointStateView` of a CDR-serialized ``sensor_msgs/JointState``.
+
+    Raises
+    ------
+    CdrError
+        For another encapsulation than little-endian CDR, or bytes that do not parse to their length.
+    """
+    try:
+        return _decode_joint_state(buf)
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:
+        raise CdrError(f"not a little-endian CDR sensor_msgs/JointState ({exc})") from None
+
+
+def _decode_joint_state(buf) -> JointStateView:
     if buf[:2] != _CDR_LE:
-        raise _Malformed
+        raise CdrError("not little-endian CDR (encapsulation header)")
     header, off = _header(buf, _HDR)
     off = _align(off, 4)
     (n,) = _U32.unpack_from(buf, off)
@@ -144,8 +165,17 @@ def decode_joint_state(buf) -> JointStateView:
 
 
 def decode_imu(buf) -> ImuView:
+    """The :class:`ImuView` of a CDR-serialized ``sensor_msgs/Imu`` (raises :class:`CdrError` like
+    :func:`decode_joint_state`)."""
+    try:
+        return _decode_imu(buf)
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:
+        raise CdrError(f"not a little-endian CDR sensor_msgs/Imu ({exc})") from None
+
+
+def _decode_imu(buf) -> ImuView:
     if buf[:2] != _CDR_LE:
-        raise _Malformed
+        raise CdrError("not little-endian CDR (encapsulation header)")
     header, off = _header(buf, _HDR)
     off = _align(off, 8)
     q = Quaternion(*_D4.unpack_from(buf, off))
@@ -158,10 +188,11 @@ def decode_imu(buf) -> ImuView:
     return ImuView(header, q, oc, w, wc, a, ac)
 
 
-#: ``msg_type`` -> decoder of its CDR bytes.
+#: ``msg_type`` -> decoder of its CDR bytes (the inner functions: the wrapper's error translation
+#: would cost a frame per tick, and :func:`decoder` catches the raw errors itself).
 DECODERS: dict[str, Callable] = {
-    "sensor_msgs/msg/JointState": decode_joint_state,
-    "sensor_msgs/msg/Imu": decode_imu,
+    "sensor_msgs/msg/JointState": _decode_joint_state,
+    "sensor_msgs/msg/Imu": _decode_imu,
 }
 
 
@@ -176,7 +207,7 @@ def decoder(msg_type: str, msg_class: type) -> Callable | None:
     def decode(raw):
         try:
             return fast(raw)
-        except (_Malformed, struct.error, UnicodeDecodeError, IndexError):
+        except (CdrError, struct.error, UnicodeDecodeError, IndexError):
             return deserialize_message(raw, msg_class)
 
     return decode

@@ -1,10 +1,10 @@
 """Read, inspect and recover rosbag2-layout MCAP bags (pure Python: no rclpy needed).
 
-A bag is the directory that ``biped-recorder --bag DIR`` writes (layout in :mod:`biped_ros.bag_format`).
+A bag is the directory that ``biped-recorder --bag DIR`` writes (layout in :mod:`biped_bag.format`).
 
 Reading::
 
-    from biped_ros.bag import open_bag
+    from biped_bag.bag import open_bag
     bag = open_bag("ros2_ws/bags/run1")
     print({t.name: t.message_count for t in bag.info.topics})
     for topic, log_time_ns, msg in bag.messages([t.name for t in TOPICS]):   # biped_core.layout.TOPICS
@@ -27,7 +27,7 @@ reads the file sequentially up to the first incomplete or corrupt record, rewrit
 message (bytes unchanged) into a new file with summary and indexes, keeps the damaged original as
 ``NAME_0.mcap.truncated`` (``--no-backup`` deletes it) and writes ``metadata.yaml``. A finalized file
 is checked chunk by chunk (CRCs); if a chunk is damaged (reading it fails with a
-:class:`~biped_ros.bag_errors.BagFormatError` naming the file), the file is rewritten without the
+:class:`~biped_bag.errors.BagFormatError` naming the file), the file is rewritten without the
 damaged chunks in the same way. If the ``.mcap`` file is intact and only ``metadata.yaml`` is missing
 or damaged, only the latter is rewritten.
 
@@ -49,8 +49,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, NamedTuple, Sequence
 
-from biped_ros.bag_errors import BagFormatError, BagIncompleteError, BagNotFoundError
-from biped_ros.bag_format import (
+from biped_bag.errors import BagFormatError, BagIncompleteError, BagNotFoundError
+from biped_bag.format import (
     METADATA_FILENAME,
     PARAMETER_SNAPSHOT_TOPIC,
     BagInfo,
@@ -376,7 +376,7 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
     from mcap.reader import make_reader
     from mcap.writer import IndexType, Writer
 
-    from biped_ros.bag_writer import COMPRESSIONS
+    from biped_bag.writer import COMPRESSIONS
 
     bag_dir = Path(path)
     if not bag_dir.is_dir():
@@ -418,7 +418,7 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
     tmp = mcap_path.with_name(mcap_path.name + ".recovering")
     with open(tmp, "wb") as out:
         w = Writer(out, compression=COMPRESSIONS[compression], index_types=IndexType.ALL)
-        w.start(profile="ros2", library="biped_ros.bag recover (mcap-python)")
+        w.start(profile="ros2", library="biped_bag.bag recover (mcap-python)")
         schema_map: dict[int, int] = {}
         channel_map: dict[int, int] = {}
         for sid in sorted(scan.schemas):

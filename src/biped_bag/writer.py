@@ -29,8 +29,8 @@ from typing import Any, Mapping, Sequence
 
 from mcap.writer import CompressionType, IndexType, Writer
 
-from biped_ros.bag_errors import BagArgumentError, BagExistsError
-from biped_ros.bag_format import (
+from biped_bag.errors import BagArgumentError, BagExistsError
+from biped_bag.format import (
     MCAP_PROFILE,
     SCHEMA_ENCODING,
     SERIALIZATION_FORMAT,
@@ -199,7 +199,7 @@ class BagWriter:
             use_statistics=True,
             use_summary_offsets=True,
         )
-        self._writer.start(profile=MCAP_PROFILE, library="biped_ros.bag_writer (mcap-python)")
+        self._writer.start(profile=MCAP_PROFILE, library="biped_bag.writer (mcap-python)")
         self._flush_period = float(flush_period)
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._topics: list[_Topic] = []

@@ -1,6 +1,6 @@
 """The ``recorder`` node: record every topic of the graph into a rosbag2-layout MCAP bag.
 
-Command line (console script ``biped-recorder``, or ``python -m biped_ros.recorder``)::
+Command line (console script ``biped-recorder``, or ``python -m biped_bag.recorder``)::
 
     biped-recorder --bag DIR [--topics T [T ...]] [--exclude REGEX] [--include-hidden]
                    [--compression {zstd,lz4,none}] [--chunk-size BYTES] [--flush-period S]
@@ -24,7 +24,7 @@ What it does
   ``--depth`` (2000: 2 s at 1 kHz of slack for the writer before the reader history overwrites).
   The publishers' offered profiles are stored in the channel metadata and ``metadata.yaml``.
 * Callbacks only append ``(topic, receive time, bytes)`` to a queue; a writer thread compresses and
-  writes (:class:`biped_ros.bag_writer.BagWriter`). Log time = the DDS reception timestamp of the
+  writes (:class:`biped_bag.writer.BagWriter`). Log time = the DDS reception timestamp of the
   message, publish time = its source timestamp, sequence = the publisher's sequence number (mod 2^32,
   so gaps reveal losses upstream of the recorder).
 
@@ -36,7 +36,7 @@ discovers (at start and later) and writes the answer as one ``rcl_interfaces/msg
 the extra topic ``/recorder/parameters`` (``node`` = fully qualified node name, every parameter in
 ``new_parameters``, ``stamp`` = the recorder's ROS time, log time = reception of the answer). Together
 with the recorded ``/parameter_events`` this gives every value at any time
-(:func:`biped_ros.bag.parameters_at`, ``biped-bag params BAG``). A change that races with the
+(:func:`biped_bag.bag.parameters_at`, ``biped-bag params BAG``). A change that races with the
 snapshot appears in both, in time order, so the merged history stays right. Nodes without parameter
 services are given up after ``--snapshot-timeout`` s (10) with a warning.
 """
@@ -53,14 +53,14 @@ from typing import Any, Callable, Sequence
 
 from rclpy.node import Node
 
-from biped_ros.bag_errors import BagArgumentError, BagExistsError, MessageTypeError
-from biped_ros.bag_format import (
+from biped_bag.errors import BagArgumentError, BagExistsError, MessageTypeError
+from biped_bag.format import (
     PARAMETER_EVENT_TYPE,
     PARAMETER_SNAPSHOT_TOPIC,
     import_message_class,
     qos_to_dict,
 )
-from biped_ros.bag_writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagWriter
+from biped_bag.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD, BagWriter
 
 DEFAULT_DEPTH = 2000
 DEFAULT_POLL_PERIOD = 0.1

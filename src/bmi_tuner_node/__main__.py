@@ -1,0 +1,3 @@
+from .node import console_main
+
+console_main()
