@@ -38,7 +38,7 @@ the extra topic ``/recorder/parameters`` (``node`` = fully qualified node name, 
 with the recorded ``/parameter_events`` this gives every value at any time
 (:func:`biped_bag.bag.parameters_at`, ``biped-bag params BAG``). A change that races with the
 snapshot appears in both, in time order, so the merged history stays right. Nodes without parameter
-services are given up after ``--snapshot-timeout`` s (10) with a warning.
+services are given up after ``--snapshot-timeout`` s (30) with a warning.
 """
 
 from __future__ import annotations
@@ -64,7 +64,8 @@ from biped_bag.writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PER
 
 DEFAULT_DEPTH = 2000
 DEFAULT_POLL_PERIOD = 0.1
-DEFAULT_SNAPSHOT_TIMEOUT = 10.0
+#: s; a controller under load (7 sessions on 2 cores) took 15 s from appearing to answering.
+DEFAULT_SNAPSHOT_TIMEOUT = 30.0
 NODE_NAME = "recorder"
 
 
@@ -397,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth", type=int, default=DEFAULT_DEPTH, help=f"keep-last depth of the subscriptions ({DEFAULT_DEPTH})")
     p.add_argument("--poll-period", type=float, default=DEFAULT_POLL_PERIOD, help="graph polling period, s (0.1)")
     p.add_argument("--no-parameter-snapshot", action="store_true", help="do not write /recorder/parameters")
-    p.add_argument("--snapshot-timeout", type=float, default=DEFAULT_SNAPSHOT_TIMEOUT, help="s to wait for a node's parameter services (10)")
+    p.add_argument("--snapshot-timeout", type=float, default=DEFAULT_SNAPSHOT_TIMEOUT, help=f"s to wait for a node's parameter services ({DEFAULT_SNAPSHOT_TIMEOUT:g})")
     p.add_argument("--max-duration", type=float, help="stop and finalize after this many seconds")
     p.add_argument(
         "--executor", choices=("events", "single"), default="events",
