@@ -34,7 +34,7 @@ from pathlib import Path
 
 def joint_state_payloads(n: int, n_joints: int = 9) -> list[bytes]:
     """``n`` serialized sensor_msgs/JointState of a smooth gait-like motion (realistic compressibility)."""
-    from rclpy.serialization import serialize_message
+    from biped_bag.cdr import serialize as serialize_message  # exact bytes (rclpy pads with junk)
     from sensor_msgs.msg import JointState
 
     out = []

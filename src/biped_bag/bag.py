@@ -51,11 +51,13 @@ from typing import Any, Iterable, Iterator, NamedTuple, Sequence
 
 from biped_bag.errors import BagFormatError, BagIncompleteError, BagNotFoundError
 from biped_bag.format import (
+    MCAP_METADATA_NAME,
     METADATA_FILENAME,
     PARAMETER_SNAPSHOT_TOPIC,
     BagInfo,
     bag_info_from_summary,
     format_info,
+    mcap_metadata_record,
     read_metadata,
     write_metadata,
 )
@@ -409,30 +411,43 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
         summary = None
     if summary is not None and summary.statistics is not None:
         scan = scan_chunks(mcap_path, summary)
-        if scan.complete:
+        has_record = any(mi.name == MCAP_METADATA_NAME for mi in summary.metadata_indexes)
+        if scan.complete and has_record:
             info = bag_info_from_summary(summary, mcap_path.name)
             write_metadata(bag_dir, info)
             return info
+        if scan.complete:  # finalized without the rosbag2 record (an older bag): rewrite it with the record
+            scan = scan_mcap(mcap_path)
     else:
         scan = scan_mcap(mcap_path)
     tmp = mcap_path.with_name(mcap_path.name + ".recovering")
-    with open(tmp, "wb") as out:
-        w = Writer(out, compression=COMPRESSIONS[compression], index_types=IndexType.ALL)
-        w.start(profile="ros2", library="biped_bag.bag recover (mcap-python)")
-        schema_map: dict[int, int] = {}
-        channel_map: dict[int, int] = {}
-        for sid in sorted(scan.schemas):
-            s = scan.schemas[sid]
-            schema_map[sid] = w.register_schema(s.name, s.encoding, s.data)
-        for cid in sorted(scan.channels):
-            c = scan.channels[cid]
-            channel_map[cid] = w.register_channel(c.topic, c.message_encoding, schema_map.get(c.schema_id, 0), c.metadata)
-        for m in scan.messages:
-            if m.channel_id in channel_map:
-                w.add_message(channel_map[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-        w.finish()
-        out.flush()
-        os.fsync(out.fileno())
+
+    def rewrite(record: dict[str, str] | None) -> None:
+        with open(tmp, "wb") as out:
+            w = Writer(out, compression=COMPRESSIONS[compression], index_types=IndexType.ALL)
+            w.start(profile="ros2", library="biped_bag.bag recover (mcap-python)")
+            schema_map: dict[int, int] = {}
+            channel_map: dict[int, int] = {}
+            for sid in sorted(scan.schemas):
+                s = scan.schemas[sid]
+                schema_map[sid] = w.register_schema(s.name, s.encoding, s.data)
+            for cid in sorted(scan.channels):
+                c = scan.channels[cid]
+                channel_map[cid] = w.register_channel(c.topic, c.message_encoding, schema_map.get(c.schema_id, 0), c.metadata)
+            for m in scan.messages:
+                if m.channel_id in channel_map:
+                    w.add_message(channel_map[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+            if record is not None:
+                w.add_metadata(MCAP_METADATA_NAME, record)
+            w.finish()
+            out.flush()
+            os.fsync(out.fileno())
+
+    # twice: the first pass gives the summary the metadata is made of, the second stores it in the file
+    rewrite(None)
+    with open(tmp, "rb") as f:
+        info = bag_info_from_summary(make_reader(f).get_summary(), mcap_path.name)
+    rewrite(mcap_metadata_record(info))
     if backup:
         os.replace(mcap_path, mcap_path.with_name(mcap_path.name + ".truncated"))
     os.replace(tmp, mcap_path)

@@ -21,6 +21,7 @@ reader (:mod:`biped_bag.run_reader`) both use it.
 from __future__ import annotations
 
 import array
+import re
 import struct
 from typing import Callable, NamedTuple
 
@@ -211,3 +212,173 @@ def decoder(msg_type: str, msg_class: type) -> Callable | None:
             return deserialize_message(raw, msg_class)
 
     return decode
+
+
+# --- exact length of any message, from its definition -------------------------------------------------------
+
+_PRIMITIVE_SIZE = {
+    "bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4,
+    "float32": 4, "int64": 8, "uint64": 8, "float64": 8,
+}
+_FIELD_RE = re.compile(r"^([A-Za-z][\w/]*)(<=\d+)?(\[(<=)?(\d*)\])?\s+([a-z][a-z0-9_]*)(\s.*)?$")
+
+
+def _parse_definitions(type_name: str, text: str) -> dict[str, list[tuple[str, str | None, int | None]]]:
+    """``{pkg/Type: [(field type, array kind, fixed size), ...]}`` of a full ``ros2msg`` definition (the
+    schema text of :func:`biped_bag.format.message_definition`). Array kind: None, ``"fixed"`` or
+    ``"seq"`` (unbounded or bounded sequence). Constants (``TYPE NAME=VALUE``) and comments are skipped."""
+    pkg, _, name = type_name.split("/")
+    blocks = re.split(r"^={80}\nMSG: ", text, flags=re.MULTILINE)
+    defs: dict[str, list] = {}
+    for i, block in enumerate(blocks):
+        if i == 0:
+            full, body = f"{pkg}/{name}", block
+        else:
+            head, _, body = block.partition("\n")
+            full = head.strip()
+        own_pkg = full.split("/")[0]
+        fields = []
+        for raw in body.splitlines():
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            m = _FIELD_RE.match(line)
+            if m is None or (m.group(7) or "").lstrip().startswith("=") or "=" in line.split()[1]:
+                continue  # a constant, or not a field line
+            ftype = m.group(1)
+            if ftype not in _PRIMITIVE_SIZE and ftype not in ("string", "wstring") and "/" not in ftype:
+                ftype = f"{own_pkg}/{ftype}"
+            kind = None if m.group(3) is None else ("fixed" if m.group(5) and not m.group(4) else "seq")
+            size = int(m.group(5)) if kind == "fixed" else None
+            fields.append((ftype, kind, size))
+        defs[full] = fields
+    return defs
+
+
+def message_length(buf, type_name: str, definition: str) -> int:
+    """The exact byte length (encapsulation header included) of the little-endian CDR message of type
+    ``type_name`` at the start of ``buf``, found by walking its fields as the definition lays them out.
+
+    Raises
+    ------
+    CdrError
+        For another encapsulation, a ``wstring`` field, or bytes shorter than the message.
+    """
+    if bytes(buf[:2]) != _CDR_LE:
+        raise CdrError(f"{type_name}: not little-endian CDR (encapsulation header {bytes(buf[:2])!r})")
+    defs = _parse_definitions(type_name, definition)
+    n = len(buf)
+
+    def need(off: int) -> None:
+        if off > n:
+            raise CdrError(f"{type_name}: the bytes end at {n}, inside the message (offset {off})")
+
+    def count(off: int) -> tuple[int, int]:
+        off = _align(off, 4)
+        need(off + 4)
+        return _U32.unpack_from(buf, off)[0], off + 4
+
+    def one(ftype: str, off: int) -> int:
+        size = _PRIMITIVE_SIZE.get(ftype)
+        if size is not None:
+            off = _align(off, size) + size
+        elif ftype == "string":
+            k, off = count(off)
+            off += k
+        elif ftype == "wstring":
+            raise CdrError(f"{type_name}: wstring fields are not supported")
+        else:
+            off = walk(ftype, off)
+        need(off)
+        return off
+
+    def walk(full: str, off: int) -> int:
+        fields = defs.get(full)
+        if fields is None:
+            raise CdrError(f"{type_name}: no definition of the nested type {full}")
+        if not fields:
+            return off + 1  # an empty message is one uint8 in the IDL
+        for ftype, kind, fixed in fields:
+            if kind is None:
+                off = one(ftype, off)
+                continue
+            if kind == "fixed":
+                k = fixed or 0
+            else:
+                k, off = count(off)
+            size = _PRIMITIVE_SIZE.get(ftype)
+            if size is not None and k:
+                off = _align(off, size) + k * size  # a primitive array: aligned once, then packed
+                need(off)
+            else:
+                for _ in range(k):
+                    off = one(ftype, off)
+        return off
+
+    return walk(type_name.replace("/msg/", "/"), _HDR)
+
+
+def exact_bytes(buf, type_name: str, definition: str) -> bytes:
+    """``buf`` cut to its message (:func:`message_length`) and zero-padded to a multiple of 4 bytes, the
+    layout DDS delivers. ``rclpy.serialization.serialize_message`` returns the serializer's *estimated*
+    size, i.e. the message followed by up to a few dozen bytes of uninitialized memory, which strict
+    readers (``rosbags``) reject as a size mismatch."""
+    end = message_length(buf, type_name, definition)
+    return bytes(buf[:end]) + b"\x00" * (-(end - _HDR) % 4)
+
+
+def serialize(msg, type_name: str | None = None) -> bytes:
+    """CDR bytes of an rclpy message, exactly the message (:func:`exact_bytes` of ``serialize_message``)."""
+    from rclpy.serialization import serialize_message
+
+    from biped_bag.format import message_definition
+
+    if type_name is None:
+        type_name = f"{type(msg).__module__.split('.')[0]}/msg/{type(msg).__name__}"
+    return exact_bytes(serialize_message(msg), type_name, message_definition(type_name))
+
+
+# --- the sim time of a message, for sim-time recording ----------------------------------------------------------
+
+
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+
+
+def _stamp_at(buf, off: int) -> int | None:
+    """``sec * 1e9 + nanosec`` of the ``builtin_interfaces/Time`` at ``off``; None if short or not positive."""
+    if len(buf) < off + 8 or bytes(buf[:2]) != _CDR_LE:
+        return None
+    sec, nanosec = _STAMP.unpack_from(buf, off)
+    ns = sec * 1_000_000_000 + nanosec
+    return ns if ns > 0 else None
+
+
+def stamp_reader(type_name: str, definition: str) -> Callable | None:
+    """``read(cdr bytes) -> ns | None``: the time a message carries, read from its bytes without decoding it.
+
+    * a type whose first field is ``std_msgs/Header`` (JointState, Imu, DiagnosticArray, ...): its
+      ``header.stamp``;
+    * ``rosgraph_msgs/Clock``: its time (other types that start with a bare ``builtin_interfaces/Time``,
+      ``rcl_interfaces/Log`` and ``ParameterEvent``, carry their node's clock, the wall time here: None);
+    * a type whose first field is a sequence of such messages (``visualization_msgs/MarkerArray``): the
+      stamp of the first element (None for an empty sequence);
+    * any other type: None (no reader). The reader gives None too for a zero (unset) stamp.
+    """
+    defs = _parse_definitions(type_name, definition)
+    fields = defs.get(type_name.replace("/msg/", "/")) or []
+    if not fields:
+        return None
+    ftype, kind, _ = fields[0]
+    if kind is None and (ftype == "std_msgs/Header" or (ftype == "builtin_interfaces/Time" and type_name == CLOCK_TYPE)):
+        return lambda buf: _stamp_at(buf, _HDR)
+    if kind == "seq":
+        inner = defs.get(ftype) or []
+        if inner and inner[0][0] == "std_msgs/Header" and inner[0][1] is None:
+
+            def first_element(buf):
+                if len(buf) < _HDR + 4 or not _U32.unpack_from(buf, _HDR)[0]:
+                    return None
+                return _stamp_at(buf, _HDR + 4)
+
+            return first_element
+    return None

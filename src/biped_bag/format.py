@@ -441,11 +441,26 @@ class BagInfo:
         }
 
 
+#: Name of the MCAP metadata record in which rosbag2's mcap storage plugin stores the bag metadata.
+MCAP_METADATA_NAME = "rosbag2"
+
+
+def metadata_yaml(info: BagInfo) -> str:
+    """The ``metadata.yaml`` text of ``info``."""
+    return yaml.safe_dump(info.to_yaml_dict(), sort_keys=False, default_flow_style=False, width=1000)
+
+
+def mcap_metadata_record(info: BagInfo) -> dict[str, str]:
+    """The ``rosbag2`` MCAP metadata record, as rosbag2's mcap storage writes it when it closes a file:
+    ``serialized_metadata`` (the ``metadata.yaml`` document) and ``ROS_DISTRO``."""
+    return {"serialized_metadata": metadata_yaml(info), "ROS_DISTRO": info.ros_distro or ROS_DISTRO}
+
+
 def write_metadata(bag_dir: str | os.PathLike[str], info: BagInfo) -> Path:
     """Write ``bag_dir/metadata.yaml`` atomically (temporary file + rename); returns its path."""
     path = Path(bag_dir) / METADATA_FILENAME
     tmp = path.with_name(path.name + ".tmp")
-    text = yaml.safe_dump(info.to_yaml_dict(), sort_keys=False, default_flow_style=False, width=1000)
+    text = metadata_yaml(info)
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(text)
         f.flush()

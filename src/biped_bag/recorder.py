@@ -5,7 +5,7 @@ Command line (console script ``biped-recorder``, or ``python -m biped_bag.record
     biped-recorder --bag DIR [--topics T [T ...]] [--exclude REGEX] [--include-hidden]
                    [--compression {zstd,lz4,none}] [--chunk-size BYTES] [--flush-period S]
                    [--depth N] [--poll-period S] [--no-parameter-snapshot] [--snapshot-timeout S]
-                   [--max-duration S] [--executor {events,single}] [--stats]
+                   [--use-sim-time] [--max-duration S] [--executor {events,single}] [--stats]
                    [--ros-args ...]
 
 ``DIR`` must not exist (or be empty). The node is called ``recorder`` (``--ros-args -r __node:=NAME``
@@ -23,10 +23,17 @@ What it does
   transient local if every publisher offers it (so latched data are received), keep-last with
   ``--depth`` (2000: 2 s at 1 kHz of slack for the writer before the reader history overwrites).
   The publishers' offered profiles are stored in the channel metadata and ``metadata.yaml``.
-* Callbacks only append ``(topic, receive time, bytes)`` to a queue; a writer thread compresses and
-  writes (:class:`biped_bag.writer.BagWriter`). Log time = the DDS reception timestamp of the
-  message, publish time = its source timestamp, sequence = the publisher's sequence number (mod 2^32,
+* Callbacks only append ``(topic, log time, bytes)`` to a queue; a writer thread compresses and
+  writes (:class:`biped_bag.writer.BagWriter`). Sequence = the publisher's sequence number (mod 2^32,
   so gaps reveal losses upstream of the recorder).
+* Log time, wall-time mode (default): the DDS reception timestamp of the message; publish time = its
+  source timestamp.
+* Log time, ``--use-sim-time`` (``biped-run`` in lockstep passes it; what ``ros2 bag record
+  --use-sim-time`` is for): the message's sim time, read from its bytes without decoding
+  (:func:`biped_bag.cdr.stamp_reader`: ``header.stamp``, the ``/clock`` value, the first marker's
+  stamp), and for a message without one (``/rosout``, ``/parameter_events``, the snapshot) the latest
+  ``/clock`` received (0 before the first). ``biped-bag info`` then shows the sim-time duration and
+  Foxglove plots on sim time; publish time = log time.
 
 Initial parameter values
 ------------------------
@@ -80,6 +87,7 @@ class RecorderOptions:
     poll_period: float = DEFAULT_POLL_PERIOD
     parameter_snapshot: bool = True
     snapshot_timeout: float = DEFAULT_SNAPSHOT_TIMEOUT
+    use_sim_time: bool = False
 
     def validate(self) -> None:
         """Raise :class:`BagArgumentError` for out-of-range values."""
@@ -180,6 +188,8 @@ class Recorder(Node):
         self._snapshots: dict[str, _Snapshot] = {}
         self._own_fqn = _fqn(self.get_name(), self.get_namespace())
         self._snapshot_key: int | None = None
+        #: Latest /clock time received, ns (sim-time recording: the log time of messages without a stamp).
+        self._clock_ns = [0]
         if options.parameter_snapshot:
             from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
@@ -202,7 +212,38 @@ class Recorder(Node):
             return False
         return not (self._exclude and self._exclude.search(name))
 
-    def _make_callback(self, key: int) -> Callable[..., None]:
+    def _log_now(self) -> int:
+        """The log time of a message the recorder makes itself: the latest /clock in sim-time mode, else now."""
+        return self._clock_ns[0] if self._opts.use_sim_time else time.time_ns()
+
+    def _make_sim_time_callback(self, key: int, type_name: str) -> Callable[..., None]:
+        """Log time = the message's own time (header stamp, /clock value, first marker's stamp), else the
+        latest /clock; the wall-clock reception goes to the latency statistics only."""
+        from biped_bag.cdr import CLOCK_TYPE, stamp_reader
+        from biped_bag.format import message_definition
+
+        write = self._writer.write
+        now = time.time_ns
+        clock = self._clock_ns
+        stamp_of = stamp_reader(type_name, message_definition(type_name))
+        is_clock = type_name == CLOCK_TYPE
+
+        def on_message(data: bytes, info: Any = None) -> None:
+            t = stamp_of(data) if stamp_of is not None else None
+            if t is None:
+                t = clock[0]
+            elif is_clock and t > clock[0]:
+                clock[0] = t
+            seq = (info.get("publication_sequence_number") or 0) & 0xFFFFFFFF if info is not None else 0
+            write(key, t, data, None, seq, now())
+
+        if self._use_message_info:
+            return on_message
+        return lambda data: on_message(data)
+
+    def _make_callback(self, key: int, type_name: str = "") -> Callable[..., None]:
+        if self._opts.use_sim_time:
+            return self._make_sim_time_callback(key, type_name)
         write = self._writer.write
         now = time.time_ns
 
@@ -237,7 +278,7 @@ class Recorder(Node):
         offered = [p.qos_profile for p in pubs]
         qos = subscription_qos(offered, self._opts.depth)
         key = self._writer.add_topic(name, type_name, [qos_to_dict(p) for p in offered])
-        self._subs[name] = self.create_subscription(msg_class, name, self._make_callback(key), qos, raw=True)
+        self._subs[name] = self.create_subscription(msg_class, name, self._make_callback(key, type_name), qos, raw=True)
         self._sub_qos[name] = qos
         self._pub_counts[name] = len(pubs)
         self.get_logger().info(
@@ -342,7 +383,8 @@ class Recorder(Node):
 
     def _on_get(self, fqn: str, snap: _Snapshot, future: Any) -> None:
         from rcl_interfaces.msg import Parameter, ParameterEvent
-        from rclpy.serialization import serialize_message
+
+        from biped_bag.cdr import serialize
 
         if snap.state != "getting":
             return
@@ -355,7 +397,7 @@ class Recorder(Node):
         event.node = fqn
         event.new_parameters = [Parameter(name=n, value=v) for n, v in zip(snap.names, result.values)]
         assert self._snapshot_key is not None
-        self._writer.write(self._snapshot_key, time.time_ns(), serialize_message(event))
+        self._writer.write(self._snapshot_key, self._log_now(), serialize(event, PARAMETER_EVENT_TYPE), None, 0, time.time_ns())  # exact bytes: rosbags reads them
         self._finish_snapshot(snap, "done")
         self.get_logger().info(f"captured {len(snap.names)} parameters of {fqn}")
 
@@ -399,7 +441,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--poll-period", type=float, default=DEFAULT_POLL_PERIOD, help="graph polling period, s (0.1)")
     p.add_argument("--no-parameter-snapshot", action="store_true", help="do not write /recorder/parameters")
     p.add_argument("--snapshot-timeout", type=float, default=DEFAULT_SNAPSHOT_TIMEOUT, help=f"s to wait for a node's parameter services ({DEFAULT_SNAPSHOT_TIMEOUT:g})")
-    p.add_argument("--max-duration", type=float, help="stop and finalize after this many seconds")
+    p.add_argument(
+        "--use-sim-time", action="store_true",
+        help="log every message at its sim time (its header stamp, else the latest /clock), so the bag's "
+             "duration and every viewer's timeline are sim time; default: the wall-clock reception time",
+    )
+    p.add_argument("--max-duration", type=float, help="stop and finalize after this many (wall-clock) seconds")
     p.add_argument(
         "--executor", choices=("events", "single"), default="events",
         help="rclpy executor: 'events' (rclpy.experimental.EventsExecutor, fastest) or 'single' (SingleThreadedExecutor)",
@@ -424,6 +471,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         poll_period=args.poll_period,
         parameter_snapshot=not args.no_parameter_snapshot,
         snapshot_timeout=args.snapshot_timeout,
+        use_sim_time=args.use_sim_time,
     )
     try:
         options.validate()

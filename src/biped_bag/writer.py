@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from biped_bag.errors import BagArgumentError, BagExistsError
 from biped_bag.format import (
+    MCAP_METADATA_NAME,
     MCAP_PROFILE,
     SCHEMA_ENCODING,
     SERIALIZATION_FORMAT,
@@ -38,6 +39,7 @@ from biped_bag.format import (
     FileInfo,
     MessageTypeError,
     TopicInfo,
+    mcap_metadata_record,
     message_definition,
     qos_profiles_to_yaml,
     type_description_hash,
@@ -63,9 +65,9 @@ class WriterStats:
     file_bytes : int
         Size of the ``.mcap`` file (after :meth:`BagWriter.close`; the bytes written so far before).
     first_log_ns, last_log_ns : int
-        Log time of the first and last message.
+        Earliest and latest log time of the messages.
     latency_p50_us, latency_p99_us, latency_max_us : float
-        Time from a message's log time (its reception) to the moment the writer thread handed it to the
+        Time from a message's reception to the moment the writer thread handed it to the
         MCAP writer, microseconds (p50/p99 from a log-spaced histogram, 5 % resolution).
     max_queue_depth : int
         Largest number of queued, not yet written items seen by the writer thread.
@@ -264,7 +266,10 @@ class BagWriter:
             self._queue.put(("topic", key))
             return key
 
-    def write(self, key: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None, sequence: int = 0) -> None:
+    def write(
+        self, key: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None, sequence: int = 0,
+        receive_ns: int | None = None,
+    ) -> None:
         """Enqueue one serialized message of topic ``key`` (never blocks).
 
         Parameters
@@ -272,15 +277,20 @@ class BagWriter:
         key : int
             From :meth:`add_topic`.
         log_time_ns : int
-            Reception time, ns since the Unix epoch (the bag's time axis).
+            The bag's time axis, ns: the reception time since the Unix epoch (wall-time recording) or the
+            message's sim time (sim-time recording, :mod:`biped_bag.recorder`).
         data : bytes
             Serialized CDR message, written as is.
         publish_time_ns : int, optional
             Source (publication) time; defaults to ``log_time_ns`` as rosbag2 does.
         sequence : int
             Publisher sequence number, or 0.
+        receive_ns : int, optional
+            Wall-clock reception time (ns since the epoch) for the latency statistics when the log time is
+            not one (sim time); default ``log_time_ns``.
         """
-        self._queue.put((key, log_time_ns, data, log_time_ns if publish_time_ns is None else publish_time_ns, sequence))
+        self._queue.put((key, log_time_ns, data, log_time_ns if publish_time_ns is None else publish_time_ns, sequence,
+                         log_time_ns if receive_ns is None else receive_ns))
 
     def stats(self) -> WriterStats:
         """A snapshot of the figures so far (see :class:`WriterStats`)."""
@@ -346,16 +356,16 @@ class BagWriter:
                 if item[0] == "topic":
                     self._register(item[1])
                     continue
-                key, log_ns, data, pub_ns, seq = item
+                key, log_ns, data, pub_ns, seq, recv_ns = item
                 self._writer.add_message(self._topics[key].channel_id, log_ns, data, pub_ns, seq)
                 self._counts[key] += 1
-                if stats.messages == 0:
+                if stats.messages == 0 or log_ns < stats.first_log_ns:
                     stats.first_log_ns = log_ns
                 stats.messages += 1
                 stats.payload_bytes += len(data)
                 if log_ns > stats.last_log_ns:
                     stats.last_log_ns = log_ns
-                hist.add((time.time_ns() - log_ns) / 1e3)
+                hist.add((time.time_ns() - recv_ns) / 1e3)
                 if next_flush == math.inf:
                     next_flush = time.monotonic() + period
         except BaseException as exc:  # noqa: BLE001 - kept and re-raised by close()
@@ -402,14 +412,9 @@ class BagWriter:
                 break
             if item is not _STOP and item[0] == "topic":
                 self._register(item[1])
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
         s = self._stats
         n = s.messages
-        start = s.first_log_ns if n else 0
-        # the first written message is not necessarily the earliest (callbacks of several topics interleave)
+        start = s.first_log_ns if n else 0  # the earliest log time (not the first written)
         duration = (s.last_log_ns - start) if n else 0
         topics = []
         for t, count in zip(self._topics, self._counts):
@@ -423,6 +428,12 @@ class BagWriter:
             files=[FileInfo(self.mcap_name, start, duration, n)],
             custom_data=self._custom_data,
         )
+        # rosbag2's mcap storage stores the bag metadata in the file too (a "rosbag2" metadata record)
+        self._writer.add_metadata(MCAP_METADATA_NAME, mcap_metadata_record(info))
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
         self._fix_start_from_summary(info)
         write_metadata(self.bag_dir, info)
         self._closed_info = info

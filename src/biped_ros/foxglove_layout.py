@@ -9,8 +9,10 @@ The layout (Foxglove's exported-layout JSON: ``configById`` + a binary split tre
   ``/prosthesis/effort_command.effort[0..2]``);
 * the thigh IMU rates (``/imu/left_thigh.angular_velocity.{x,y,z}``, ``/imu/right_thigh...``).
 
-Plots use the receive (log) time of the bag: header stamps hold sim time from 0, which Foxglove would
-place relative to the bag's wall-clock start. Topic names and joint labels come from
+Plots use the log ("receive") time. A lockstep run's bag is on sim time (``biped-recorder
+--use-sim-time``: each message logged at its header stamp), and so is the live view
+(``biped-run --foxglove``), so the timeline, the plots and the playback speed are sim time; a bag on wall
+time (``--bag-clock wall``, realtime runs) plots on its reception times, as recorded. Topic names and joint labels come from
 :mod:`biped_ros.topics` and :mod:`biped_core.layout`; ``python -m biped_ros.foxglove_layout`` rewrites
 the file, and a test checks that the committed file is what this module generates.
 """

@@ -18,6 +18,8 @@ Recording
 ---------
 Every run is recorded (:mod:`biped_bag.recorder`) unless ``--no-bag`` is given: into ``--bag DIR``, or
 by default into ``ros2_ws/bags/<UTC time>`` (``$BIPED_BAG_ROOT/<UTC time>`` when that variable is set).
+In lockstep the bag is on sim time (every message logged at its sim time, ``biped-recorder
+--use-sim-time``); ``--bag-clock wall`` logs the reception time instead (the realtime default).
 The recorder starts first and the simulator does not publish tick 0 before it subscribes to every topic
 of the graph. However the run ends -- normally, on SIGINT/SIGTERM, or because a child died -- the
 recorder is stopped last with SIGINT and up to :data:`RECORDER_GRACE` s to finalize the bag; if it
@@ -131,6 +133,10 @@ class Interrupted(Exception):
 #: Node name of the bag recorder (``biped_bag.recorder``); the simulator waits for it before tick 0.
 RECORDER_NODE = "recorder"
 RECORDER_MODULE = "biped_bag.recorder"
+#: The live view (``--foxglove``): a Foxglove WebSocket server of every topic (``biped_bag.live_view``).
+LIVE_VIEW_NODE = "foxglove_bridge"
+LIVE_VIEW_MODULE = "biped_bag.live_view"
+DEFAULT_FOXGLOVE_PORT = 8765
 
 
 def default_bag_root(env: dict | None = None) -> Path:
@@ -159,12 +165,26 @@ def extra_processes(args) -> list[tuple[str, list[str]]]:
     """HOOK: extra processes to start with the graph, as ``[(node name, argv), ...]``.
 
     Started before the nodes and stopped after them; the simulator waits until each of them
-    subscribes to every topic of the graph. Today: the bag recorder (unless ``--no-bag``).
+    subscribes to every topic of the graph. Today: the bag recorder (unless ``--no-bag``) and the live
+    view (``--foxglove``).
     """
     out = []
     if args.bag:
-        out.append((RECORDER_NODE, [sys.executable, "-m", RECORDER_MODULE, "--bag", str(args.bag)]))
+        clock = ["--use-sim-time"] if bag_clock(args) == "sim" else []
+        out.append((RECORDER_NODE, [sys.executable, "-m", RECORDER_MODULE, "--bag", str(args.bag), *clock]))
+    if getattr(args, "foxglove", None) is not None:
+        wall = [] if bag_clock(args) == "sim" else ["--wall-time"]
+        out.append((LIVE_VIEW_NODE, [sys.executable, "-m", LIVE_VIEW_MODULE, "--port", str(args.foxglove), *wall]))
     return out
+
+
+def bag_clock(args) -> str:
+    """``"sim"`` or ``"wall"``: the bag's time axis (``--bag-clock``; default sim time in lockstep, wall time
+    in realtime)."""
+    choice = getattr(args, "bag_clock", None)
+    if choice:
+        return choice
+    return "sim" if getattr(args, "mode", "lockstep") == "lockstep" else "wall"
 
 
 def tuner_command(args, result_path: str) -> tuple[str, list[str]]:
@@ -266,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec = p.add_mutually_exclusive_group()
     rec.add_argument("--bag", metavar="DIR", help="record into this bag directory (default: ros2_ws/bags/<UTC time>)")
     rec.add_argument("--no-bag", action="store_true", help="do not record the run")
+    p.add_argument("--foxglove", type=int, nargs="?", const=DEFAULT_FOXGLOVE_PORT, metavar="PORT",
+                   help=f"serve the running graph live over the Foxglove WebSocket protocol on PORT "
+                        f"({DEFAULT_FOXGLOVE_PORT}); open ws://localhost:PORT in Foxglove (docs/bags.md)")
+    p.add_argument("--bag-clock", choices=("sim", "wall"),
+                   help="the bag's time axis: sim (each message at its sim time: biped-recorder --use-sim-time; "
+                        "the default in lockstep) or wall (the reception time; the default in realtime)")
     p.add_argument("--period", type=float, default=1e-3, help="control period, s (0.001)")
     p.add_argument("--real-time-factor", type=float, default=1.0, metavar="R",
                    help="realtime mode: sim seconds per wall second (1); below 1 for a machine that cannot hold the control rate")

@@ -112,7 +112,8 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
     """``biped-set-gains`` on a running graph (held before tick 0 by a gate node, so the change lands
     before the one impact): the bag says k0 = 900 before the change and 1600 from it on; the controller
     applies it at the impact (its stats and a /diagnostics status in the bag say when); and a replay
-    (which sets the recorded change again) reproduces the run."""
+    (which sets the recorded change again) reproduces the run. On wall time (--bag-clock wall): the change is
+    made before tick 0, which a sim-time bag logs at t = 0 with everything else before the first tick."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -121,7 +122,7 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
     domain = random.SystemRandom().randint(10, 101)
     bag_dir, logs = tmp_path / "bag", tmp_path / "logs"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(STEPS), *SHORT_RUN, "--bag", str(bag_dir), "--log-dir", str(logs),
+        [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(STEPS), *SHORT_RUN, "--bag", str(bag_dir), "--bag-clock", "wall", "--log-dir", str(logs),
          "--summary", str(tmp_path / "summary.json"), "--wait-for", "gate"],
         env=ros_env(domain), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -181,3 +182,25 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
     assert r.returncode == 0, (r.stdout, r.stderr)
     ticks, diffs = compare_figures(r.stdout)
     assert ticks > 150 and max(diffs) <= 1e-9
+
+
+def test_recorded_run_reads_in_rosbags_and_mcap_ros2(recorded_run, tmp_path):
+    """Every message of a ``biped-run`` bag (the recorder's parameter snapshot included) deserializes with
+    rosbags and mcap_ros2, and the file carries rosbag2's metadata record; the same after the file was cut
+    (a killed recorder) and ``biped-bag recover``ed."""
+    import shutil
+
+    from .readers import check_bag_reads_everywhere
+
+    n = check_bag_reads_everywhere(recorded_run["bag"])
+    assert n > 1000 and open_bag(recorded_run["bag"]).info.topic("/recorder/parameters").message_count >= 3
+    print(f"\nrosbags and mcap_ros2 read all {n} messages of the run's bag")
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (src,) = recorded_run["bag"].glob("*.mcap")
+    data = src.read_bytes()
+    (cut / src.name).write_bytes(data[: len(data) * 2 // 3])  # no summary, no metadata.yaml: a SIGKILL
+    r = subprocess.run([sys.executable, "-m", "biped_bag.bag", "recover", str(cut)], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    m = check_bag_reads_everywhere(cut)
+    assert 0 < m < n

@@ -1,0 +1,151 @@
+"""The ``foxglove_bridge`` node: serve the running graph live over the Foxglove WebSocket protocol.
+
+Command line (``biped-run --foxglove [PORT]`` and ``run_walking.sh --foxglove [PORT]`` start it; or
+``python -m biped_bag.live_view``)::
+
+    python -m biped_bag.live_view [--port 8765] [--host 127.0.0.1] [--wall-time] [--ros-args ...]
+
+Then open Foxglove (the desktop app or the web app), "Open connection" -> "Foxglove WebSocket",
+``ws://localhost:8765`` (``docs/bags.md``); ``ros2_ws/foxglove_layout.json`` is the layout for it.
+
+It is the recorder (:class:`biped_bag.recorder.Recorder`: the same graph polling, QoS adaptation, raw
+subscriptions and sim-time stamps) with a Foxglove server in place of the bag writer
+(:class:`FoxgloveSink`, on ``foxglove-sdk``): every topic of the graph becomes a channel whose schema is
+the topic's full ``ros2msg`` definition (the one a bag stores) and whose messages are the CDR bytes as
+DDS delivered them, never decoded or re-encoded, at their sim time (``--wall-time``: the reception time).
+A message is only handed to the server while a client is subscribed (``Channel.has_sinks``), so an open
+server without a viewer costs the graph one more subscriber per topic and nothing else. No parameter
+snapshot (there is no bag to keep it in).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from biped_bag.format import SCHEMA_ENCODING, SERIALIZATION_FORMAT, message_definition
+
+DEFAULT_PORT = 8765
+DEFAULT_HOST = "127.0.0.1"
+NODE_NAME = "foxglove_bridge"
+
+
+class LiveViewError(RuntimeError):
+    """The Foxglove server could not start (port in use, foxglove-sdk missing)."""
+
+
+class FoxgloveSink:
+    """A Foxglove WebSocket server with the writer interface the recorder needs (``add_topic``, ``write``).
+
+    Parameters
+    ----------
+    port : int
+        TCP port (0: any free port; :attr:`port` tells which).
+    host : str
+        Interface to bind (``0.0.0.0`` to serve other machines).
+    """
+
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST):
+        try:
+            import foxglove
+        except ImportError as exc:
+            raise LiveViewError(f"the live view needs foxglove-sdk ({exc}); run ros2_ws/bootstrap.sh") from None
+        self._foxglove = foxglove
+        try:
+            self._server = foxglove.start_server(name="biped graph", host=host, port=int(port))
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
+            raise LiveViewError(f"cannot serve the live view on {host}:{port} ({exc}); pick another --foxglove PORT") from None
+        self._channels: list[Any] = []
+        self.bag_dir = Path(f"ws://{host}:{self.port}")  # what the recorder logs as its destination
+        self.messages = 0
+
+    @property
+    def port(self) -> int:
+        return int(self._server.port)
+
+    def add_topic(self, name: str, type_name: str, offered_qos_profiles: Sequence[dict] | None = None) -> int:
+        """A channel for topic ``name`` (schema ``type_name`` in ``ros2msg``, messages in ``cdr``); returns its key."""
+        fg = self._foxglove
+        schema = fg.Schema(name=type_name, encoding=SCHEMA_ENCODING, data=message_definition(type_name).encode("utf-8"))
+        self._channels.append(fg.Channel(name, schema=schema, message_encoding=SERIALIZATION_FORMAT))
+        return len(self._channels) - 1
+
+    def write(self, key: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None, sequence: int = 0,
+              receive_ns: int | None = None) -> None:
+        """Send one message to the subscribed clients (nothing when none is)."""
+        ch = self._channels[key]
+        if ch.has_sinks():
+            ch.log(bytes(data), log_time=int(log_time_ns))
+            self.messages += 1
+
+    def close(self) -> None:
+        for ch in self._channels:
+            ch.close()
+        self._server.stop()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="biped-live-view",
+        description="Serve every topic of the running ROS 2 graph over the Foxglove WebSocket protocol "
+                    "(raw CDR with its ros2msg schema); open ws://HOST:PORT in Foxglove.",
+        epilog="ROS arguments go after --ros-args.",
+    )
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port of the WebSocket server ({DEFAULT_PORT}; 0: any free port)")
+    p.add_argument("--host", default=DEFAULT_HOST, help=f"interface to bind ({DEFAULT_HOST}; 0.0.0.0 serves other machines)")
+    p.add_argument("--wall-time", action="store_true", help="stamp messages with their reception time instead of their sim time")
+    p.add_argument("--poll-period", type=float, default=0.1, help="graph polling period, s (0.1)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the bridge until SIGINT/SIGTERM. Exit status 0, or 2 for a bad argument or a port in use."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.utilities import remove_ros_args
+
+    from biped_bag.errors import BagArgumentError
+    from biped_bag.recorder import Recorder, RecorderOptions
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(remove_ros_args(["biped-live-view", *argv])[1:])
+    options = RecorderOptions(poll_period=args.poll_period, parameter_snapshot=False, use_sim_time=not args.wall_time, depth=100)
+    try:
+        options.validate()
+        if not 0 <= args.port <= 65535:
+            raise BagArgumentError(f"--port must be 0..65535, got {args.port}")
+        sink = FoxgloveSink(args.port, args.host)
+    except (BagArgumentError, LiveViewError) as exc:
+        print(f"biped-live-view: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+    print(f"[foxglove_bridge] serving the graph on ws://{args.host}:{sink.port} (Foxglove: Open connection -> "
+          f"Foxglove WebSocket)", file=sys.stderr, flush=True)
+    rclpy.init(args=["biped-live-view", *argv])
+    node = executor = None
+    try:
+        node = Recorder(sink, options, node_name=NODE_NAME, use_message_info=False)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.stop()
+        sink.close()
+        print(f"[foxglove_bridge] stopped: {sink.messages} messages sent", file=sys.stderr, flush=True)
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        time.sleep(0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""The live view (``python -m biped_bag.live_view``, what ``biped-run --foxglove`` starts): a real WebSocket
+client speaking the Foxglove protocol (``websockets``) connects, finds /biped/state and /biped/markers
+advertised with their ros2msg schemas, subscribes, and decodes the CDR payloads it receives, stamped with
+the messages' sim time."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import struct
+
+import pytest
+
+from biped_bag.cdr import decode_joint_state
+from biped_bag.format import message_definition
+
+from .conftest import wait_until
+
+pytestmark = pytest.mark.ros
+
+#: Foxglove WebSocket protocol: the subprotocol foxglove-sdk's server speaks, and the opcode of a
+#: binary message-data frame (then u32 subscription id, u64 log time, payload).
+SUBPROTOCOL = "foxglove.sdk.v1"
+MESSAGE_DATA = 0x01
+
+
+def _messages(port: int, topics: list[str], want: int, timeout: float) -> tuple[dict, dict]:
+    """Connect, subscribe to ``topics`` and collect ``want`` message frames per topic: returns
+    ({topic: advertised channel}, {topic: [(log_time_ns, payload), ...]})."""
+    import websockets
+
+    async def run():
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+            assert ws.subprotocol == SUBPROTOCOL
+            channels: dict[str, dict] = {}
+            got: dict[str, list] = {t: [] for t in topics}
+            by_sub: dict[int, str] = {}
+            loop = asyncio.get_running_loop()
+            end = loop.time() + timeout
+            while loop.time() < end and any(len(v) < want for v in got.values()):
+                frame = await asyncio.wait_for(ws.recv(), max(0.1, end - loop.time()))
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg["op"] == "advertise":
+                        subs = []
+                        for ch in msg["channels"]:
+                            if ch["topic"] in got and ch["topic"] not in channels:
+                                channels[ch["topic"]] = ch
+                                sub_id = len(by_sub) + 1
+                                by_sub[sub_id] = ch["topic"]
+                                subs.append({"id": sub_id, "channelId": ch["id"]})
+                        if subs:
+                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    continue
+                assert frame[0] == MESSAGE_DATA
+                sub_id, log_ns = struct.unpack_from("<IQ", frame, 1)
+                got[by_sub[sub_id]].append((log_ns, bytes(frame[13:])))
+            return channels, got
+
+    return asyncio.run(run())
+
+
+def test_client_subscribes_and_decodes_state_and_markers(ros, spawn):
+    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    from sensor_msgs.msg import JointState
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    node = ros.node("sim_stand_in")
+    state_pub = node.create_publisher(JointState, "/biped/state", 10)
+    marker_pub = node.create_publisher(MarkerArray, "/biped/markers", 10)
+    wait_until(lambda: state_pub.get_subscription_count() and marker_pub.get_subscription_count(), 30, "the bridge's subscriptions")
+    bridge.wait_for_line(r"recording /biped/markers", 30)
+    bridge.wait_for_line(r"recording /biped/state", 30)
+
+    import threading
+
+    stop = threading.Event()
+
+    def publish():
+        k = 0
+        while not stop.is_set():
+            k += 1
+            js = JointState(name=["q0", "q1"], position=[0.1 * k, 2.0], velocity=[0.0, -1.0])
+            js.header.stamp.sec, js.header.stamp.nanosec = 5, 1_000_000 * k  # sim time 5 s + k ms
+            state_pub.publish(js)
+            m = Marker(ns="segments", id=k, type=Marker.LINE_STRIP)
+            m.header.frame_id = "world"
+            m.header.stamp = js.header.stamp
+            marker_pub.publish(MarkerArray(markers=[m]))
+            stop.wait(0.02)
+
+    t = threading.Thread(target=publish, daemon=True)
+    t.start()
+    try:
+        channels, got = _messages(port, ["/biped/state", "/biped/markers"], want=5, timeout=60)
+    finally:
+        stop.set()
+        t.join(5)
+    assert channels["/biped/state"]["schemaEncoding"] == "ros2msg" and channels["/biped/state"]["encoding"] == "cdr"
+    assert channels["/biped/state"]["schema"] == message_definition("sensor_msgs/msg/JointState")
+    assert channels["/biped/markers"]["schemaName"] == "visualization_msgs/msg/MarkerArray"
+    assert len(got["/biped/state"]) >= 5 and len(got["/biped/markers"]) >= 5
+    for log_ns, payload in got["/biped/state"]:
+        view = decode_joint_state(payload)
+        k = round(view.position[0] / 0.1)
+        assert view.name == ["q0", "q1"] and list(view.velocity) == [0.0, -1.0]
+        assert log_ns == 5_000_000_000 + 1_000_000 * k  # the message's sim time, not the wall clock
+    from mcap_ros2._dynamic import generate_dynamic
+
+    decode = generate_dynamic("visualization_msgs/msg/MarkerArray", channels["/biped/markers"]["schema"])["visualization_msgs/MarkerArray"]
+    for log_ns, payload in got["/biped/markers"]:
+        arr = decode(payload)
+        assert arr.markers[0].ns == "segments" and arr.markers[0].header.frame_id == "world"
+        stamp = arr.markers[0].header.stamp
+        assert log_ns == stamp.sec * 1_000_000_000 + stamp.nanosec
+    assert bridge.stop() == 0, bridge.stderr
