@@ -73,17 +73,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from campaign import CampaignError, ResultsFile, add_arguments, identity_seed, job_key, pending, progress_line, run_jobs  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "ros2_ws" / "out" / "robustness.json"
@@ -300,21 +301,35 @@ def run_walk(job: tuple) -> dict:
 # --- jobs and summaries -----------------------------------------------------------------------------
 
 
+def walk_key(condition: str, gains: str, reading: str, component, amplitude_deg_s: float) -> str:
+    """The identity of a walk (:func:`campaign.job_key`): condition, gains, reading, component, amplitude."""
+    return job_key((condition, gains, reading, component, float(amplitude_deg_s)))
+
+
+def job_walk_key(job: tuple) -> str:
+    return walk_key(*job[:5])
+
+
+def result_walk_key(w: dict) -> str:
+    return walk_key(w["condition"], w["gains"], w["reading"], w["component"], w["amplitude_deg_s"])
+
+
 def make_jobs(conditions, gains, readings, components, n_steps) -> list[tuple]:
+    """``(condition, gains, reading, component, amplitude deg/s, steps, seed)`` of every walk; the noise seed is
+    :func:`campaign.identity_seed` of the walk's identity, so any subset of a campaign draws the same noise
+    for its walks as the full campaign."""
     jobs = []
     for cond in conditions:
         for g in gains:
-            seed = 0
+            walks = []
             if "a" in readings:
-                for c in components:
-                    for a in (-AMPLITUDE_DEG_S, AMPLITUDE_DEG_S):
-                        jobs.append((cond.name, g, "a", c, a, n_steps, seed))
-                        seed += 1
+                walks += [("a", c, a) for c in components for a in (-AMPLITUDE_DEG_S, AMPLITUDE_DEG_S)]
             if "b" in readings:
-                jobs.append((cond.name, g, "b", None, -AMPLITUDE_DEG_S, n_steps, seed))
-                seed += 1
+                walks.append(("b", None, -AMPLITUDE_DEG_S))
             if "c" in readings:
-                jobs.append((cond.name, g, "c", None, 0.0, n_steps, seed))
+                walks.append(("c", None, 0.0))
+            for reading, comp, amp in walks:
+                jobs.append((cond.name, g, reading, comp, amp, n_steps, identity_seed(walk_key(cond.name, g, reading, comp, amp))))
     return jobs
 
 
@@ -419,7 +434,6 @@ def _git_commit() -> str:
 
 def build_parser():
     ap = argparse.ArgumentParser(prog="bench/robustness.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--workers", type=int, default=2, help="simulation processes (2)")
     ap.add_argument("--steps", type=int, default=50, help="steps per walk (50)")
     ap.add_argument("--gains", nargs="+", choices=["tuned", "initial"], help="(tuned initial; sweep: tuned)")
     ap.add_argument("--tuned", default=str(TUNED_YAML), help="parameter YAML of the tuned gains")
@@ -429,8 +443,9 @@ def build_parser():
                     help="main: the issue's conditions; sweep: finer levels (default readings c, gains tuned)")
     ap.add_argument("--conditions", nargs="+", metavar="NAME", help="a subset of the set's conditions (default: all)")
     ap.add_argument("--list", action="store_true", help="list the conditions and exit")
-    ap.add_argument("--json", help=f"write everything here ({DEFAULT_JSON.relative_to(REPO)}; "
-                    "robustness_sweep.json for --set sweep)")
+    ap.add_argument("--json", metavar="PATH", help=f"results file: every walk is written to it as it finishes, the "
+                    f"tables at the end ({DEFAULT_JSON.relative_to(REPO)}; robustness_sweep.json for --set sweep)")
+    add_arguments(ap)
     ap.add_argument("--markdown", help="also write the tables to this file")
     ap.add_argument("--no-linear", action="store_true", help="skip the linearized rho(A) (~10 s)")
     return ap
@@ -467,19 +482,35 @@ def main(argv=None) -> int:
     jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps)
     # the long (tuned, completing) walks first, so the pool does not end on one straggler
     jobs.sort(key=lambda j: (j[1] != "tuned", not CONDITION_BY_NAME[j[0]].sampled))
+    settings = {"steps": args.steps, "tuned_gains": os.path.relpath(args.tuned, REPO), "tuned_sha256": _file_sha256(args.tuned),
+                "amplitude_deg_s": AMPLITUDE_DEG_S, "ground_step_index": GROUND_STEP_INDEX, "walk_rtol": WALK_RTOL}
+    try:
+        results = ResultsFile(args.json, "bench/robustness.py", settings, result_walk_key, resume=args.resume)
+    except CampaignError as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
+    todo = pending(jobs, job_walk_key, results)
     t0 = time.perf_counter()
-    print(f"robustness: {len(jobs)} walks of {args.steps} steps on {args.workers} processes", flush=True)
-    walks = []
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("fork"),
-                             initializer=_init_worker, initargs=(args.tuned,)) as pool:
-        futures = {pool.submit(run_walk, j): j for j in jobs}
-        for i, fut in enumerate(as_completed(futures), 1):
-            w = fut.result()
-            walks.append(w)
+    where = f"dask {args.scheduler}" if args.scheduler else ("a dask LocalCluster of" if args.executor == "dask" else "")
+    print(f"robustness: {len(jobs)} walks of {args.steps} steps ({len(jobs) - len(todo)} already in {args.json}), "
+          f"{len(todo)} to run on {where} {args.workers} processes".replace("  ", " "), flush=True)
+    try:
+        for i, w in enumerate(run_jobs(todo, run_walk, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                                       initializer=_init_worker, initargs=(args.tuned,), module="robustness"), 1):
+            results.add(w)
             tag = "all 9" if w["component"] is None else f"dq[{w['component']}]"
-            print(f"  [{i}/{len(jobs)} {time.perf_counter() - t0:6.0f} s] {w['condition']:24s} {w['gains']:7s} ({w['reading']}) "
-                  f"{tag} {w['amplitude_deg_s']:+g}: {w['steps']} steps{'' if w['completed'] else ' FELL'}, "
-                  f"rho {_f(w['rate'])}, d_K {w['final_deviation']:.1e} ({w['wall_s']:.0f} s)", flush=True)
+            print(progress_line(i, len(todo), t0,
+                                f"{w['condition']:24s} {w['gains']:7s} ({w['reading']}) {tag} {w['amplitude_deg_s']:+g}: "
+                                f"{w['steps']} steps{'' if w['completed'] else ' FELL'}, rho {_f(w['rate'])}, "
+                                f"d_K {w['final_deviation']:.1e} ({w['wall_s']:.0f} s)"), flush=True)
+    except CampaignError as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
+    wanted = {job_walk_key(j) for j in jobs}
+    walks = [w for k, w in results.results.items() if k in wanted]
+    extra = [w for k, w in results.results.items() if k not in wanted]
+    if extra:
+        print(f"robustness: {len(extra)} walks of {args.json} are not part of this campaign: kept under 'extra_walks'")
     walks.sort(key=lambda w: (args.conditions.index(w["condition"]), w["gains"], w["reading"], str(w["component"]), w["amplitude_deg_s"]))
     wall = time.perf_counter() - t0
     rows = summarize(walks, conditions, args.gains)
@@ -496,9 +527,13 @@ def main(argv=None) -> int:
         "git_commit": _git_commit(),
         "host": platform.node(),
         "cpus": os.cpu_count(),
+        "complete": True,
         "wall_s": wall,
         "steps": args.steps,
         "workers": args.workers,
+        "executor": args.executor,
+        "scheduler": args.scheduler,
+        "resumed_walks": len(jobs) - len(todo),
         "components": components,
         "amplitude_deg_s": AMPLITUDE_DEG_S,
         "transient": TRANSIENT,
@@ -513,13 +548,24 @@ def main(argv=None) -> int:
         "readings": args.readings,
         "linear_prediction": linear,
     }
-    doc = {"meta": meta, "conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
-           "summary": rows, "walks": walks, "markdown": tables}
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from results_io import write_results
-
-    write_results("robustness", doc, args.json, args.markdown, tables)
+    body = {"conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
+            "summary": rows, "walks": walks, "markdown": tables}
+    if extra:
+        body["extra_walks"] = extra
+    results.write(meta, body)
+    print(f"robustness: wrote {args.json}")
+    if args.markdown:
+        Path(args.markdown).write_text(tables + "\n")
     return 0
+
+
+def _file_sha256(path) -> str:
+    import hashlib
+
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return ""
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ synthetic section states with a known contraction."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -125,3 +126,106 @@ def test_plot_robustness_steps_matrix_places_every_walk(pr):
     m, rows, cols = pr.steps_matrix({"conditions": conditions, "walks": walks}, "tuned")
     assert rows == ["nominal", "x"] and len(cols) == 19 and cols[-1] == ("c", None, 0.0)
     assert m[1, cols.index(("a", 4, 2.0))] == 14 and m[1, -1] == 50 and np.isnan(m[0, -1])
+
+
+# --- campaigns: identity seeds, the results file as it grows, resume, dask ----------------------------------
+
+
+def test_seeds_derive_from_the_walk_not_its_position(rb):
+    """A walk draws the same seed in any job list that contains it (subset runs reproduce the full run)."""
+    conds = [rb.CONDITION_BY_NAME["imu_noise_0.5"], rb.CONDITION_BY_NAME["imu_noise_2"]]
+    full = {j[:5]: j[6] for j in rb.make_jobs(conds, ["tuned", "initial"], ["a", "b", "c"], range(9), 50)}
+    sub = rb.make_jobs(conds[1:], ["initial"], ["c"], [], 10)
+    assert len(sub) == 1 and full[sub[0][:5]] == sub[0][6]
+    assert len(set(full.values())) == len(full)  # and distinct walks draw distinct seeds
+    from campaign import identity_seed, job_key
+
+    assert identity_seed(job_key(("imu_noise_2", "initial", "c", None, 0.0))) == sub[0][6]
+
+
+def test_results_file_resume_checks_the_settings(rb, tmp_path):
+    from campaign import CampaignError, ResultsFile
+
+    path = tmp_path / "r.json"
+    f = ResultsFile(path, "tool", {"steps": 4}, lambda r: r["k"], resume=False)
+    f.add({"k": "a", "v": 1})
+    f.add({"k": "b", "v": 2})
+    again = ResultsFile(path, "tool", {"steps": 4}, lambda r: r["k"], resume=True)
+    assert set(again.results) == {"a", "b"} and "a" in again
+    with pytest.raises(CampaignError, match="other settings.*steps"):
+        ResultsFile(path, "tool", {"steps": 5}, lambda r: r["k"], resume=True)
+    with pytest.raises(CampaignError, match="not a other results file"):
+        ResultsFile(path, "other", {"steps": 4}, lambda r: r["k"], resume=True)
+    path.write_text("{not json")
+    with pytest.raises(CampaignError, match="cannot read"):
+        ResultsFile(path, "tool", {"steps": 4}, lambda r: r["k"], resume=True)
+
+
+#: The small campaign: IMU noise (the walks whose result depends on the seed), readings (a) on one
+#: component and (c), 2 steps each: 3 walks.
+CAMPAIGN = ["--conditions", "imu_noise_0.5", "--gains", "tuned", "--readings", "a", "c", "--components", "0",
+            "--steps", "2", "--no-linear"]
+
+
+def _campaign(tmp_path, name, *extra, timeout=900):
+    import subprocess
+
+    out = tmp_path / f"{name}.json"
+    r = subprocess.run([sys.executable, str(REPO / "bench" / "robustness.py"), *CAMPAIGN, "--json", str(out), *extra],
+                       capture_output=True, text=True, cwd=REPO, timeout=timeout)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads(out.read_text()), r.stdout
+
+
+def _walks(doc):
+    """Every walk without its wall time (the only field that may differ between runs), by identity."""
+    return {(w["condition"], w["gains"], w["reading"], w["component"], w["amplitude_deg_s"]): {k: v for k, v in w.items() if k != "wall_s"}
+            for w in doc["walks"]}
+
+
+@pytest.mark.slow
+def test_campaign_on_a_local_cluster_killed_and_resumed_equals_one_run(tmp_path):
+    """An uninterrupted run (process pool) against a dask LocalCluster run killed (SIGKILL of the whole process
+    group) after its first finished walk and resumed: the same walks, bit for bit; the killed run's file held the
+    finished walks. A subset run (reading (c) alone) reproduces its walk of the full run (same noise)."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    full, out = _campaign(tmp_path, "full", "--workers", "2")
+    assert full["meta"]["complete"] and len(full["walks"]) == 3 and "ETA" in out
+
+    path = tmp_path / "dask.json"
+    proc = subprocess.Popen([sys.executable, str(REPO / "bench" / "robustness.py"), *CAMPAIGN, "--json", str(path),
+                             "--executor", "dask", "--workers", "1"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600
+        first = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                first = json.loads(path.read_text())
+            except (OSError, ValueError):
+                first = None
+            if first and first["walks"]:
+                break
+            time.sleep(0.2)
+        assert first and first["walks"] and not first["meta"]["complete"], proc.stdout.read() if proc.poll() is not None else ""
+        os.killpg(proc.pid, signal.SIGKILL)  # the launcher, the scheduler and the worker
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    killed = json.loads(path.read_text())
+    assert 1 <= len(killed["walks"]) < 3 and not killed["meta"]["complete"]
+    done_before = len(killed["walks"])
+
+    resumed, out = _campaign(tmp_path, "dask", "--executor", "dask", "--workers", "1", "--resume")
+    assert f"({done_before} already in" in out
+    assert resumed["meta"]["complete"] and resumed["meta"]["resumed_walks"] == done_before
+    assert _walks(resumed) == _walks(full)
+
+    sub, _ = _campaign(tmp_path, "subset", "--readings", "c")
+    ((key, walk),) = _walks(sub).items()
+    assert walk == _walks(full)[key]
