@@ -17,8 +17,13 @@ stdout, keys below; otherwise a text summary):
 ``deviation_per_stride``, ``x_star``, ``x_star_source``
     |x_k - x*| with x* the orbit's fixed point (default: the shipped gait file,
     ``biped_core.gait.Gait.load().x_star``; ``--x-star``/``--gait`` to choose; null if unavailable);
-``contraction_rate``, ``contraction_fit``
-    rho per stride from a log-linear fit of the deviations (R^2, strides used, transient, floor);
+``contraction_rate``, ``contraction_fit``, ``contraction_of``, ``settled``
+    rho per stride from a log-linear fit of the deviations (R^2, strides used, transient, floor). A
+    sampled walk settles at a periodic walk next to x* (d_k levels off above the measurement floor):
+    then ``settled`` gives the level and the stride after which the walk sits on it, and the rate is
+    that of the stride differences |x_k+1 - x_k| (``contraction_of``: ``stride_difference``; the fit of
+    d_k into the plateau is kept as ``contraction_fit_d``), as ``bench/robustness.py`` computes it
+    offline (:func:`settled_analysis`);
 ``predicted_rho``, ``rate_over_predicted``
     the tuner's prediction for the recorded gains when given with ``--predicted-rho`` (else null);
 ``gain_changes``, ``gains_at_start``
@@ -55,6 +60,52 @@ from .stamps import NS_PER_S
 from .topics import NODE_OF_SUBSYSTEM
 
 PLOT_FILES = ("torso_phase_portraits.png", "deviation_per_stride.png", "joint_torques.png")
+#: Strides at the end of a walk whose median is its settled level (of d_k) and jitter floor (of s_k); the
+#: same as ``bench/robustness.py``'s ``TAIL``, so a recorded walk and its offline twin give the same numbers.
+SETTLE_TAIL = 10
+#: s_k enters the stride-difference fit only above this many jitter floors (``bench/robustness.py``'s
+#: ``TAIL_FLOOR_FACTOR``): below it the change from stride to stride is the hold's jitter, not dynamics.
+SETTLE_FLOOR_FACTOR = 3.0
+
+
+def settled_analysis(deviation: np.ndarray, states: np.ndarray, section_floor: np.ndarray, *, transient: int,
+                     floor_factor: float, min_strides: int) -> dict | None:
+    """Whether a walk settled at a level above its measurement floor, and how fast it got there.
+
+    A sampled walk (the zero-order hold of the node graph) does not converge to x*, the fixed point of the
+    continuous closed loop, but to a periodic walk next to it: d_k = |x_k - x*| levels off at that
+    distance, and a log-linear fit of d_k runs into the plateau (a rate near 1 with a poor R^2). When the
+    level, the median of the last :data:`SETTLE_TAIL` d_k, exceeds ``floor_factor`` times the section's
+    floor, the rate is instead that of the stride differences s_k = |x_{k+1} - x_k| (which go to zero
+    as the walk converges to its own orbit), fitted above :data:`SETTLE_FLOOR_FACTOR` times their own
+    tail median (the jitter of the hold), as ``bench/robustness.py`` does for its sampled walks.
+
+    Returns
+    -------
+    dict or None
+        None when the walk is too short to tell (fewer than :data:`SETTLE_TAIL` + ``min_strides``
+        strides) or when d_k does reach the floor; else ``level`` (the settled d), ``after_strides``
+        (the first stride from which s_k stays within :data:`SETTLE_FLOOR_FACTOR` x its floor),
+        ``s_floor``, ``stride_difference`` and ``fit`` (of s_k; its rate is the contraction).
+    """
+    from biped_core.perturbations import stride_differences
+    from biped_core.stride_analysis import fit_contraction
+
+    d = np.asarray(deviation, float)
+    if d.size < SETTLE_TAIL + min_strides:
+        return None
+    level = float(np.median(d[-SETTLE_TAIL:]))
+    measured = float(np.nanmedian(np.nan_to_num(np.asarray(section_floor, float)[-SETTLE_TAIL:], nan=0.0)))
+    if not level > floor_factor * measured:
+        return None
+    sdiff = stride_differences(states)
+    s_floor = float(np.median(sdiff[-SETTLE_TAIL:]))
+    fit = fit_contraction(sdiff, np.full(sdiff.shape, s_floor), transient=transient, floor_factor=SETTLE_FLOOR_FACTOR,
+                          min_strides=min_strides)
+    above = np.flatnonzero(sdiff > SETTLE_FLOOR_FACTOR * s_floor)
+    after = int(above[-1] + 1) if above.size else 0
+    return {"level": level, "after_strides": after, "s_floor": s_floor,
+            "stride_difference": [float(v) for v in sdiff], "fit": fit.as_dict()}
 
 
 def parse_x_star(text: str) -> np.ndarray:
@@ -168,6 +219,20 @@ def analyze_run(
         transient=transient, floor_factor=floor_factor, min_strides=min_strides, predicted_rho=predicted_rho,
     )  # fmt: skip
     out = rep.as_dict()
+    settled = None
+    if rep.deviation is not None and len(rep.section):
+        settled = settled_analysis(rep.deviation, rep.section.x, rep.section.floor, transient=transient,
+                                   floor_factor=floor_factor, min_strides=min_strides)
+    if settled is not None:
+        # the d_k fit would run into the plateau: report the plateau, and the rate of s_k instead
+        out["contraction_fit_d"] = out["contraction_fit"]
+        out["contraction_rate"] = settled["fit"]["rate"]
+        out["contraction_fit"] = settled["fit"]
+        out["contraction_of"] = "stride_difference"
+        out["rate_over_predicted"] = (out["contraction_rate"] / predicted_rho) if (out["contraction_rate"] is not None and predicted_rho) else None
+    else:
+        out["contraction_of"] = "deviation"
+    out["settled"] = settled
     stride_ticks = tk.t[rep.section.sample_index] if len(rep.section) else np.zeros(0)
     impact_ticks = tk.t[stance_changes(tk.stance)]
     changes, at_start = gain_changes(run, stride_ticks, impact_ticks)
@@ -231,13 +296,20 @@ def format_report(r: dict) -> str:
     if dev is not None:
         lines.append("deviation per stride |x_k - x*|: " + (", ".join(f"{d:.3e}" for d in dev) or "none"))
         fit = r["contraction_fit"]
+        st = r.get("settled")
+        if st is not None:
+            lines.append(
+                f"settled at the floor |x_k - x*| = {st['level']:.3e} after {st['after_strides']} strides (the sampled "
+                f"walk's own periodic orbit, next to x*; no rate is fitted into the plateau)"
+            )
+        of = "|x_k+1 - x_k|" if st is not None else "|x_k - x*|"
         if r["contraction_rate"] is not None:
             lines.append(
-                f"contraction rate: {fit['rate']:.6f} per stride (R^2 = {fit['r_squared']:.6f}, "
+                f"contraction rate of {of}: {fit['rate']:.6f} per stride (R^2 = {fit['r_squared']:.6f}, "
                 f"{fit['n_strides']} strides {fit['first_stride']}..{fit['last_stride']})"
             )
         else:
-            lines.append(f"contraction rate: not fitted ({fit['reason']})")
+            lines.append(f"contraction rate of {of}: not fitted ({fit['reason']})")
         if r["predicted_rho"] is not None:
             lines.append(f"predicted rho: {r['predicted_rho']:.6f}; fitted / predicted = {r['rate_over_predicted']}")
     if r["gain_changes"]:

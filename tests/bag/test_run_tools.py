@@ -123,7 +123,7 @@ def test_analysis_recovers_the_geometric_decay_of_a_synthetic_bag(synthetic_bag,
     assert r["contraction_rate"] == pytest.approx(RHO, abs=1e-6) and r["contraction_fit"]["first_stride"] == 1
     assert r["predicted_rho"] == 0.75 and r["rate_over_predicted"] == pytest.approx(RHO / 0.75, abs=1e-6)
     code, out, _ = _analyze([str(path), "--x-star", x_star], capsys)  # the text summary
-    assert code == 0 and f"contraction rate: {RHO:.6f} per stride" in out and "gain change: /prosthesis_controller k0" in out
+    assert code == 0 and f"contraction rate of |x_k - x*|: {RHO:.6f} per stride" in out and "gain change: /prosthesis_controller k0" in out
 
 
 def test_default_x_star_is_the_shipped_gaits(synthetic_bag, capsys):
@@ -349,3 +349,46 @@ def test_real_run_animation_has_the_expected_frames(recorded_run, tmp_path, caps
     expected = int(np.floor(summary.ticks * 1e-3 * 25 / 0.5 + 1e-9)) + 1
     with Image.open(out) as im:
         assert im.n_frames == expected
+
+
+def test_analysis_of_a_walk_settling_next_to_x_star_matches_the_offline_analysis(tmp_path, capsys):
+    """A sampled walk converges to a periodic walk 1e-2 away from x* (at 0.5 per stride, with 1e-6 jitter, as
+    the hold leaves): biped-analyze reports "settled at the floor" instead of fitting d_k into the plateau,
+    and its rate is the one bench/robustness.py computes offline from the same section states."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_robustness", REPO / "bench" / "robustness.py")
+    rb = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = rb
+    spec.loader.exec_module(rb)
+
+    strides, rho, offset = 26, 0.5, 1e-2
+    rng = np.random.default_rng(3)
+    e1, e2 = np.eye(NX)[0], np.eye(NX)[NQ + 1]
+    states = np.array([X_STAR + offset * e1 + 0.03 * rho**k * e2 + 1e-6 * rng.standard_normal(NX) for k in range(strides)])
+    w = BagWriter(tmp_path / "settle")
+    keys = {t: w.add_topic(t, "sensor_msgs/msg/JointState") for t in (BIPED_STATE.name, GAIT_PHASE.name)}
+    tick = 0
+    for x in states:
+        for stance in (Stance.RIGHT, Stance.LEFT):
+            for _ in range(TICKS_PER_STEP):
+                ns = tick * 1_000_000
+                w.write(keys[BIPED_STATE.name], ns, serialize_message(state_to_msg(x, stance, stamp_ns=ns)))
+                w.write(keys[GAIT_PHASE.name], ns, serialize_message(phase_to_msg(PhaseMeasurement(0.01 * tick, 1.0, stance), stamp_ns=ns)))
+                tick += 1
+    w.close()
+    star = ",".join(repr(float(v)) for v in X_STAR)
+    code, out, err = _analyze([str(tmp_path / "settle"), "--json", "--x-star", star, "--section", "sample",
+                               "--transient", str(rb.TRANSIENT)], capsys)
+    assert code == 0, err
+    r = json.loads(out)
+    offline = rb.section_metrics(states, X_STAR, rb.CONDITION_BY_NAME["sampled_1kHz"])
+    assert r["contraction_of"] == "stride_difference"
+    assert r["settled"]["level"] == pytest.approx(np.median(offline["deviation"][-rb.TAIL:]), rel=1e-12)
+    assert r["settled"]["s_floor"] == pytest.approx(offline["s_floor"], rel=1e-12)
+    assert r["contraction_rate"] == pytest.approx(offline["fit_s"]["rate"], rel=1e-12)
+    assert r["contraction_rate"] == pytest.approx(rho, rel=0.05)  # the walk's own contraction, not the plateau's ~1
+    assert 5 <= r["settled"]["after_strides"] <= 15  # 0.03 * 0.5^k reaches 3 x 1e-6 jitter near k = 13
+    code, out, _ = _analyze([str(tmp_path / "settle"), "--x-star", star, "--section", "sample", "--transient", str(rb.TRANSIENT)], capsys)
+    assert f"settled at the floor |x_k - x*| = {r['settled']['level']:.3e} after {r['settled']['after_strides']} strides" in out
+    assert f"contraction rate of |x_k+1 - x_k|: {r['contraction_rate']:.6f} per stride" in out
