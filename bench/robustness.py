@@ -433,7 +433,9 @@ def _git_commit() -> str:
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="bench/robustness.py", description=__doc__.split("\n\n")[0])
+    from biped_core.cli_text import plain
+
+    ap = argparse.ArgumentParser(prog="bench/robustness.py", description=plain(__doc__.split("\n\n")[0]))
     ap.add_argument("--steps", type=int, default=50, help="steps per walk (50)")
     ap.add_argument("--gains", nargs="+", choices=["tuned", "initial"], help="(tuned initial; sweep: tuned)")
     ap.add_argument("--tuned", default=str(TUNED_YAML), help="parameter YAML of the tuned gains")
@@ -443,7 +445,7 @@ def build_parser():
                     help="main: the issue's conditions; sweep: finer levels (default readings c, gains tuned)")
     ap.add_argument("--conditions", nargs="+", metavar="NAME", help="a subset of the set's conditions (default: all)")
     ap.add_argument("--list", action="store_true", help="list the conditions and exit")
-    ap.add_argument("--json", metavar="PATH", help=f"results file: every walk is written to it as it finishes, the "
+    ap.add_argument("--json", nargs="?", const="-", metavar="PATH", help=f"results file: every walk is written to it as it finishes, the "
                     f"tables at the end ({DEFAULT_JSON.relative_to(REPO)}; robustness_sweep.json for --set sweep)")
     add_arguments(ap)
     ap.add_argument("--markdown", help="also write the tables to this file")
@@ -458,6 +460,10 @@ def main(argv=None) -> int:
     args.conditions = args.conditions or [c.name for c in pool_]
     args.gains = args.gains or (["tuned"] if sweep else ["tuned", "initial"])
     args.readings = args.readings or (["c"] if sweep else ["a", "b", "c"])
+    if args.json == "-":
+        print("robustness: --json needs a PATH: every walk is written to that results file as it finishes "
+              "(and --resume reads it back); stdout carries the progress", file=sys.stderr)
+        return 2
     args.json = args.json or str(DEFAULT_JSON.with_name("robustness_sweep.json") if sweep else DEFAULT_JSON)
     if args.list:
         for name, conds in SETS.items():

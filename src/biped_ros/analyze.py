@@ -2,12 +2,12 @@
 
 Command line (console script ``biped-analyze``, or ``python -m biped_ros.analyze``)::
 
-    biped-analyze BAG [--json] [--plots DIR] [--x-star V,V,...(18) | --gait FILE]
+    biped-analyze BAG [--json [PATH]] [--plots DIR] [--x-star V,V,...(18) | --gait FILE]
                       [--section {impact,sample}] [--transient N] [--floor-factor F]
                       [--predicted-rho RHO] [--normal-force]
 
-It reads the bag (:func:`biped_bag.run_reader.read_run`) and reports (``--json``: one JSON object on
-stdout, keys below; otherwise a text summary):
+It reads the bag (:func:`biped_bag.run_reader.read_run`) and reports a text summary, or with ``--json``
+one JSON object on stdout (``--json PATH``: into PATH, the summary still printed), keys below:
 
 ``steps``
     impacts walked (stance changes of ``/gait/phase``);
@@ -43,7 +43,6 @@ stdout, keys below; otherwise a text summary):
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from pathlib import Path
@@ -51,6 +50,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from biped_core.cli_text import JSON_HELP, STDOUT, add_json_argument, emit_json, plain
 from biped_core.gains import LocalGains
 from biped_core.layout import HUMAN, NX, PROSTHESIS, Stance
 from biped_core.stride_analysis import DEFAULT_TRANSIENT, FLOOR_FACTOR, MIN_STRIDES, analyze_strides, normal_forces, stance_changes
@@ -329,9 +329,9 @@ def format_report(r: dict) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="biped-analyze", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="biped-analyze", description=plain(__doc__.split("\n\n")[0]))
     p.add_argument("bag", help="bag directory (holding metadata.yaml and the .mcap file)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of the text summary")
+    add_json_argument(p, JSON_HELP + "; with a PATH the text summary still goes to stdout")
     p.add_argument("--plots", metavar="DIR", help="write phase portraits, deviation and torque PNGs into DIR")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--x-star", metavar="V,...", help=f"the fixed point x*: {NX} numbers (default: the shipped gait's)")
@@ -374,9 +374,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"biped-analyze: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     public = {k: v for k, v in report.items() if not k.startswith("_")}
-    if args.json:
-        print(json.dumps(public))
-    else:
+    try:
+        emit_json(public, args.json)
+    except OSError as exc:
+        print(f"biped-analyze: {type(exc).__name__}: cannot write --json {args.json!r}: {exc}", file=sys.stderr)
+        return 2
+    if args.json != STDOUT:
         print(format_report(public))
         if args.plots:
             print("plots: " + ", ".join(public["plots"]))

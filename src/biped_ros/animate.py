@@ -18,9 +18,11 @@ import argparse
 import sys
 from typing import Sequence
 
+from biped_core.cli_text import plain
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="biped-animate", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="biped-animate", description=plain(__doc__.split("\n\n")[0]))
     p.add_argument("bag", nargs="?", help="bag directory (its /biped/state is animated)")
     p.add_argument("--npz", metavar="FILE", help="animate a trajectory file of biped_core.visual.save_trajectory instead")
     p.add_argument("--out", required=True, metavar="FILE", help="output .gif (or .mp4 with ffmpeg)")

@@ -87,6 +87,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from biped_core.cli_text import plain
+
 from .launcher import ProcessGroup, describe_returncode
 from .param_files import ParameterFileError, controller_parameters, write_parameter_file
 from .summary import COMPLETED, FELL, RunSummary
@@ -246,7 +248,7 @@ def finalize_bag(bag_dir: str, recorder_code: int | None) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="biped-run", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="biped-run", description=plain(__doc__.split("\n\n")[0]))
     from biped_core.layout import COORDINATE_NAMES
 
     p.add_argument("--steps", type=int, default=50, help="steps to walk (impacts), >= 1 (50)")
