@@ -7,13 +7,13 @@ the problem and exit with status 2; they never print a traceback.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .cli_text import STDOUT, add_json_argument, emit_json, plain
 from .errors import GaitFileError, NonFiniteError, ParameterError, RobotFell, StateShapeError
 
 USER_ERRORS = (GaitFileError, ParameterError, StateShapeError, NonFiniteError, FileNotFoundError)
@@ -38,9 +38,9 @@ def gait_main(argv=None) -> int:
     d.add_argument("--no-cost", action="store_true", help="skip the CMT minimization (feasible point only)")
     c = sub.add_parser("check", help="re-simulate the shipped (or given) gait through the full model")
     c.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
-    c.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(c)
     pl = sub.add_parser("plot", help="PNGs of joints, torques, ground reaction forces and stick figures")
-    pl.add_argument("--gait", type=Path, default=None)
+    pl.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     pl.add_argument("--out", type=Path, required=True, help="output directory")
     args = p.parse_args(argv)
 
@@ -57,9 +57,8 @@ def gait_main(argv=None) -> int:
 
             t0 = time.perf_counter()
             chk = check_gait(model, gait)
-            if args.json:
-                print(json.dumps(chk.as_dict()))
-            else:
+            emit_json(chk.as_dict(), args.json)
+            if args.json != STDOUT:
                 print(f"gait file            {args.gait or default_gait_path()}")
                 print(f"states               {chk.n_states}")
                 for k, (tp, ln, wd) in enumerate(zip(chk.step_periods_s, chk.step_lengths_m, chk.step_widths_m)):
@@ -121,10 +120,10 @@ def _gait_design(model, args) -> int:
 def sim_main(argv=None) -> int:
     """``biped-sim``: offline closed-loop walk of the decentralized controllers (no ROS)."""
     p = argparse.ArgumentParser(prog="biped-sim", description="Offline walk with the decentralized controllers.")
-    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--steps", type=int, default=10, help="steps to walk (10)")
     p.add_argument("--gains", default="initial", help="initial | FILE.yaml (ROS parameter file of both controllers)")
     p.add_argument("--perturb-deg-s", type=float, default=-2.0, help="added to every velocity component, deg/s")
-    p.add_argument("--gait", type=Path, default=None)
+    p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     args = p.parse_args(argv)
     from .closed_loop import decentralized_controller
     from .gait import Gait
@@ -198,9 +197,9 @@ def poincare_main(argv=None) -> int:
     p.add_argument("--xi", default="initial", help="initial | gains.yaml | xi.npy/.txt (78 values)")
     p.add_argument("--k0", type=float, default=900.0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
     p.add_argument("--k1", type=float, default=60.0, help="output PD damping, 1/s (ignored for .yaml)")
-    p.add_argument("--gait", type=Path, default=None)
+    p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--check", action="store_true", help="compare with central differences of the nonlinear map")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(p)
     p.add_argument("--plot", type=Path, default=None, help="eigenvalue plot (PNG) with the unit circle")
     args = p.parse_args(argv)
     from .gait import Gait
@@ -243,9 +242,8 @@ def poincare_main(argv=None) -> int:
         plot_eigenvalues(ev, args.plot, title=f"Poincaré map eigenvalues (rho = {J.spectral_radius:.4g})")
         out["plot"] = str(args.plot)
     out["wall_s"] = time.perf_counter() - t0
-    if args.json:
-        print(json.dumps(out))
-    else:
+    emit_json(out, args.json)
+    if args.json != STDOUT:
         print(f"Jacobian {J.A.shape[0]}x{J.A.shape[1]} (section {J.A_section.shape[0]}x{J.A_section.shape[1]}), "
               f"78 parameters (42 free of the output-matrix gauge)")
         print(f"spectral radius      {J.spectral_radius:.6g}")
@@ -263,13 +261,13 @@ def poincare_main(argv=None) -> int:
 def plot_walk_main(argv=None) -> int:
     """``biped-plot-walk``: the paper's Fig. 2 (torso phase portraits over a 50-step walk) and the
     deviation per stride on a log scale with the slope rho(A) predicts."""
-    p = argparse.ArgumentParser(prog="biped-plot-walk", description=plot_walk_main.__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="biped-plot-walk", description=plain(plot_walk_main.__doc__.split("\n")[0]))
     p.add_argument("--gains", default="tuned", help="tuned | tuned_bmi | initial | FILE.yaml")
-    p.add_argument("--steps", type=int, default=50)
-    p.add_argument("--perturb-deg-s", type=float, default=-2.0)
+    p.add_argument("--steps", type=int, default=50, help="steps to walk (50)")
+    p.add_argument("--perturb-deg-s", type=float, default=-2.0, help="added to every velocity component, deg/s (-2)")
     p.add_argument("--perturb-component", default="all",
                    help="a coordinate name (e.g. torso_roll) or 'all' (the nine velocity components)")
-    p.add_argument("--gait", type=Path, default=None)
+    p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, help="output directory for the PNGs")
     args = p.parse_args(argv)
     from .gains import initial_gains, xi_from_gains
