@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from biped_core.cli_text import STDOUT, add_json_argument, plain
+
 from .biped import DEFAULT_TRUST_RADIUS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,15 +30,16 @@ DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="bmi-tune", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="bmi-tune", description=plain(__doc__.split("\n")[0]))
     p.add_argument("--w", type=float, default=1.0, help="weight of mu in the BMI objective (paper: 1)")
     p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
                    help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
-    p.add_argument("--method", choices=("paper", "per_step"), default="paper")
-    p.add_argument("--k0", type=float, default=900.0)
-    p.add_argument("--k1", type=float, default=60.0)
+    p.add_argument("--method", choices=("paper", "per_step"), default="paper",
+                   help="paper: the paper's BMI, one Lyapunov matrix for the two-step map (default); per_step: one per step (extension)")
+    p.add_argument("--k0", type=float, default=900.0, help="proportional output gain of both controllers, 1/s^2 (900)")
+    p.add_argument("--k1", type=float, default=60.0, help="derivative output gain of both controllers, 1/s (60)")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
@@ -44,7 +47,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-basin", action="store_true", help="skip the basin bisections")
     p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="tuned gains YAML")
-    p.add_argument("--json", type=Path, default=None, help="JSON report")
+    add_json_argument(p, "write the JSON report to PATH ('-', or --json alone: stdout)")
     args = p.parse_args(argv)
 
     from biped_core.errors import GaitFileError
@@ -178,6 +181,9 @@ def _proof(model, gait_path, xi0, xi, args) -> dict:
 
 def _write_json(path, report):
     if path is None:
+        return
+    if str(path) == STDOUT:
+        print(json.dumps(report, default=float), flush=True)
         return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
