@@ -152,7 +152,9 @@ def set_parameters(node, target: str, params: dict, *, atomic: bool = False, tim
 
 def main(argv=None) -> int:
     """Console script ``biped-set-gains NODE FILE.yaml [--atomic] [--timeout S]``."""
-    parser = argparse.ArgumentParser(prog="biped-set-gains", description=__doc__.split("\n\n")[0])
+    from biped_core.cli_text import plain
+
+    parser = argparse.ArgumentParser(prog="biped-set-gains", description=plain(__doc__.split("\n\n")[0]))
     parser.add_argument("node", help="name of the running node, e.g. prosthesis_controller")
     parser.add_argument("file", help="ROS parameter YAML file")
     parser.add_argument("--atomic", action="store_true", help="all parameters or none (set_parameters_atomically)")
