@@ -4,8 +4,9 @@
 topics of the node graph that the analysis and the animation use -- ``/biped/state`` (ground truth),
 ``/gait/phase``, ``/human/effort_command``, ``/prosthesis/effort_command`` (names from
 :mod:`biped_ros.topics`) -- plus the parameter history. :meth:`RecordedRun.ticks` aligns them on the
-ground-truth stamps (sim time): t, x, stance (from ``/gait/phase``, the state's frame_id where a phase
-message is missing) and the applied torques u (NaN where a command is missing).
+ground-truth stamps (sim time): t, x, stance (from ``/gait/phase``, the state's ``stance`` pseudo-joint
+where a phase message is missing; its ``header.frame_id`` in bags recorded before the stance moved
+into the data) and the applied torques u (NaN where a command is missing).
 
 JointState messages are parsed straight from their CDR bytes by the project's one CDR decoder
 (:func:`biped_bag.cdr.decode_joint_state`: little-endian XCDR1, what Fast DDS writes; about 3x faster
@@ -197,14 +198,19 @@ class RecordedRun:
         order = np.argsort(st.stamp_ns, kind="stable")
         stamps, keep = np.unique(st.stamp_ns[order][::-1], return_index=True)
         sel = order[::-1][keep]
-        x = np.concatenate([st.position[sel], st.velocity[sel]], axis=1)
-        try:
-            stance = np.array([_STANCE_OF_FRAME[st.frame_id[i]] for i in sel], dtype=int)
-        except KeyError as exc:
-            raise RunDataError(
-                f"{str(self.path)!r}: a {st.topic} message has header.frame_id {exc.args[0]!r}, not one of "
-                f"{sorted(_STANCE_OF_FRAME)}"
-            ) from None
+        x = np.concatenate([st.position[sel, :NQ], st.velocity[sel, :NQ]], axis=1)
+        if st.position.shape[1] == NQ + 1:  # the stance pseudo-joint (biped_ros.conversions.STATE_NAMES)
+            stance = np.rint(st.position[sel, NQ]).astype(int)
+            if not np.all(np.isin(stance, (0, 1))):
+                raise RunDataError(f"{str(self.path)!r}: a {st.topic} message has a stance code other than 0 or 1")
+        else:  # a bag recorded before the stance moved into the data: it was the header.frame_id
+            try:
+                stance = np.array([_STANCE_OF_FRAME[st.frame_id[i]] for i in sel], dtype=int)
+            except KeyError as exc:
+                raise RunDataError(
+                    f"{str(self.path)!r}: a {st.topic} message has header.frame_id {exc.args[0]!r}, not one of "
+                    f"{sorted(_STANCE_OF_FRAME)}"
+                ) from None
         theta = np.full(stamps.size, np.nan)
         ph = self.phase
         if len(ph) and ph.position.shape[1] >= 1 and ph.effort.shape[1] >= 1:
@@ -262,8 +268,11 @@ def read_run(path: str | os.PathLike[str], *, parameters: bool = True) -> Record
             f"record a run of the node graph (the simulator publishes {BIPED_STATE.name} every tick)"
         )
     state = read_joint_states(bag, BIPED_STATE.name)
-    if len(state.names) and (state.position.shape[1], state.velocity.shape[1]) != (NQ, NQ):
-        raise RunDataError(f"{str(bag.path)!r}: {BIPED_STATE.name} messages have {state.position.shape[1]} positions, expected {NQ}")
+    if len(state.names) and (state.position.shape[1], state.velocity.shape[1]) not in ((NQ + 1, NQ + 1), (NQ, NQ)):
+        raise RunDataError(
+            f"{str(bag.path)!r}: {BIPED_STATE.name} messages have {state.position.shape[1]} positions, expected "
+            f"{NQ + 1} (the coordinates and the stance; {NQ} in older bags)"
+        )
     phase = read_joint_states(bag, GAIT_PHASE.name)
     commands = {name: read_joint_states(bag, t.name) for name, t in COMMAND_TOPIC.items()}
     for name, cmd in commands.items():

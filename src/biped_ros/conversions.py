@@ -27,6 +27,11 @@ from .stamps import stamp_from_ns
 
 #: The one name of the phase message (``/gait/phase``), as documented in the topic table.
 PHASE_NAME = "theta"
+#: The pseudo-joint of ``/biped/state`` whose position is the stance code (0 right, 1 left): the stance is
+#: data, in the message's arrays, not in ``header.frame_id`` (a frame id names a coordinate frame).
+STANCE_NAME = "stance"
+#: Joint names of ``/biped/state``: the 9 coordinates, then the stance.
+STATE_NAMES = (*COORDINATE_NAMES, STANCE_NAME)
 #: Maximum deviation of an IMU quaternion's norm from 1 that is accepted (it is normalised after).
 QUATERNION_NORM_TOL = 1e-3
 
@@ -75,12 +80,12 @@ def _check_names(what: str, names, expected: tuple[str, ...]) -> None:
 
 
 def stance_frame_id(stance: Stance) -> str:
-    """``'right_stance'`` or ``'left_stance'``: the ``header.frame_id`` of ``/gait/phase``."""
+    """``'right_stance'`` or ``'left_stance'``: the ``header.frame_id`` that carried the stance of
+    ``/gait/phase`` and ``/biped/state`` in bags recorded before the stance moved into the data (read by
+    :mod:`biped_bag.run_reader` for those bags; never written any more)."""
     return f"{Stance(stance).name.lower()}_stance"
 
 
-_STANCE_OF_FRAME = {stance_frame_id(s): s for s in Stance}
-_FRAME_OF_STANCE = {s: stance_frame_id(s) for s in Stance}
 
 
 def _set_stamp(header, ns: int) -> None:
@@ -147,7 +152,8 @@ def local_joint_state_from_msg(subsystem: Subsystem, msg) -> tuple[np.ndarray, n
 
 
 def phase_to_msg(phase: PhaseMeasurement, *, stamp_ns: int, out=None):
-    """``/gait/phase``: name ``['theta']``, position ``[theta]``, velocity ``[dtheta]``, effort ``[stance]``.
+    """``/gait/phase``: name ``['theta']``, position ``[theta]``, velocity ``[dtheta]``, effort ``[stance]``
+    (stance code 0 right, 1 left); ``header.frame_id`` empty (the phase is in no coordinate frame).
 
     ``out``: a message of an earlier call to fill in place (see :func:`joint_state_msg`)."""
     return joint_state_msg(
@@ -156,7 +162,6 @@ def phase_to_msg(phase: PhaseMeasurement, *, stamp_ns: int, out=None):
         (phase.dtheta,),
         (float(int(phase.stance)),),
         stamp_ns=stamp_ns,
-        frame_id=_FRAME_OF_STANCE[phase.stance],
         out=out,
     )
 
@@ -167,8 +172,7 @@ def phase_from_msg(msg) -> PhaseMeasurement:
     Raises
     ------
     MessageError
-        Wrong name, lengths, non-finite values, a stance code other than 0 or 1, or a
-        ``header.frame_id`` that disagrees with the stance code.
+        Wrong name, lengths, non-finite values, a stance code other than 0 or 1.
     """
     _check_names("phase", msg.name, (PHASE_NAME,))
     theta = _scalar("phase position (theta)", msg.position)
@@ -176,14 +180,7 @@ def phase_from_msg(msg) -> PhaseMeasurement:
     code = _scalar("phase effort (stance code)", msg.effort)
     if code not in (0.0, 1.0):
         raise MessageError(f"phase stance code must be 0 (right) or 1 (left), got {code!r}")
-    stance = Stance(int(code))
-    frame = msg.header.frame_id
-    if _STANCE_OF_FRAME.get(frame) is not stance:
-        raise MessageError(
-            f"phase header.frame_id {frame!r} disagrees with the stance code {int(code)} "
-            f"(expected {stance_frame_id(stance)!r})"
-        )
-    return PhaseMeasurement(float(theta), float(dtheta), stance)
+    return PhaseMeasurement(float(theta), float(dtheta), Stance(int(code)))
 
 
 # --- IMU -------------------------------------------------------------------------------------------
@@ -338,11 +335,17 @@ def combine_commands(commands: dict) -> np.ndarray:
 
 
 def state_to_msg(x, stance: Stance, *, stamp_ns: int, out=None):
-    """``/biped/state``: all 9 coordinates (position) and rates (velocity); frame_id = the stance.
+    """``/biped/state``: the 9 coordinates (position) and rates (velocity), then the pseudo-joint
+    :data:`STANCE_NAME` with position = the stance code (0 right, 1 left) and velocity 0.
 
     ``out``: a message of an earlier call to fill in place (see :func:`joint_state_msg`)."""
     x = np.asarray(x, dtype=np.float64)
-    return joint_state_msg(COORDINATE_NAMES, x[:NQ], x[NQ:], stamp_ns=stamp_ns, frame_id=_FRAME_OF_STANCE[stance], out=out)
+    q = np.empty(NQ + 1)
+    q[:NQ] = x[:NQ]
+    q[NQ] = float(int(stance))
+    dq = np.zeros(NQ + 1)
+    dq[:NQ] = x[NQ:]
+    return joint_state_msg(STATE_NAMES, q, dq, stamp_ns=stamp_ns, out=out)
 
 
 def state_from_msg(msg) -> tuple[np.ndarray, Stance]:
@@ -352,12 +355,13 @@ def state_from_msg(msg) -> tuple[np.ndarray, Stance]:
     ------
     MessageError
     """
-    _check_names("biped state", msg.name, COORDINATE_NAMES)
-    q = _vec("biped state position", msg.position, NQ)
-    dq = _vec("biped state velocity", msg.velocity, NQ)
-    stance = _STANCE_OF_FRAME.get(msg.header.frame_id)
-    if stance is None:
-        raise MessageError(f"biped state header.frame_id {msg.header.frame_id!r} is not one of {sorted(_STANCE_OF_FRAME)}")
-    x = np.concatenate([q, dq])
+    _check_names("biped state", msg.name, STATE_NAMES)
+    q = _vec("biped state position", msg.position, NQ + 1)
+    dq = _vec("biped state velocity", msg.velocity, NQ + 1)
+    code = float(q[NQ])
+    if code not in (0.0, 1.0):
+        raise MessageError(f"biped state: the {STANCE_NAME} position must be 0 (right) or 1 (left), got {code!r}")
+    stance = Stance(int(code))
+    x = np.concatenate([q[:NQ], dq[:NQ]])
     assert x.shape == (NX,)
     return x, stance

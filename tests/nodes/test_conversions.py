@@ -47,14 +47,16 @@ def test_state_effort_phase_imu_round_trips_are_bit_exact(rng):
     x = awkward(rng, 18)
     x2, st = conv.state_from_msg(conv.state_to_msg(x, Stance.LEFT, stamp_ns=7))
     assert x2.tobytes() == x.tobytes() and st is Stance.LEFT
-    assert tuple(conv.state_to_msg(x, Stance.LEFT, stamp_ns=7).name) == COORDINATE_NAMES
+    msg = conv.state_to_msg(x, Stance.LEFT, stamp_ns=7)
+    assert tuple(msg.name) == (*COORDINATE_NAMES, "stance") and msg.position[-1] == 1.0 and msg.velocity[-1] == 0.0
+    assert msg.header.frame_id == ""  # the stance is data; a frame id names a frame
 
     u = awkward(rng, 3)
     assert conv.effort_command_from_msg(PROSTHESIS, conv.effort_command_to_msg(PROSTHESIS, u, stamp_ns=1)).tobytes() == u.tobytes()
 
     ph = PhaseMeasurement(float(awkward(rng, 1)[0]), float(awkward(rng, 1)[0]), Stance.LEFT)
     msg = conv.phase_to_msg(ph, stamp_ns=3)
-    assert msg.header.frame_id == "left_stance" and list(msg.effort) == [1.0]
+    assert msg.header.frame_id == "" and list(msg.effort) == [1.0]
     assert conv.phase_from_msg(msg) == ph
 
     quat = rng.normal(size=4)
@@ -118,7 +120,6 @@ def test_bad_joint_states_are_rejected(mutate, match):
         (dict(names=["phi"], position=[0.1], velocity=[1.0], effort=[0.0], frame_id="right_stance"), "joint names"),
         (dict(names=["theta"], position=[0.1], velocity=[1.0], effort=[2.0], frame_id="right_stance"), "stance code"),
         (dict(names=["theta"], position=[0.1], velocity=[1.0], effort=[0.5], frame_id="right_stance"), "stance code"),
-        (dict(names=["theta"], position=[0.1], velocity=[1.0], effort=[0.0], frame_id="left_stance"), "disagrees"),
         (dict(names=["theta"], position=[np.nan], velocity=[1.0], effort=[0.0], frame_id="right_stance"), "non-finite"),
         (dict(names=["theta"], position=[0.1], velocity=[], effort=[0.0], frame_id="right_stance"), "1 entries"),
     ],
