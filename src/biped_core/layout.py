@@ -208,7 +208,7 @@ TOPICS: tuple[Topic, ...] = (
         "sensor_msgs/msg/JointState",
         "biped_sim",
         "phasing variable: name=['theta'], position=[theta (rad)], velocity=[dtheta (rad/s)], "
-        "effort=[stance (0 right, 1 left)], header.frame_id = 'right_stance' or 'left_stance'",
+        "effort=[stance (0 right, 1 left)]; header.frame_id empty (no frame)",
     ),
     Topic("/human/effort_command", "sensor_msgs/msg/JointState", "human_controller", "right leg torques (N m) in effort"),
     Topic(
@@ -217,7 +217,13 @@ TOPICS: tuple[Topic, ...] = (
         "prosthesis_controller",
         "left leg torques (N m) in effort",
     ),
-    Topic("/biped/state", "sensor_msgs/msg/JointState", "biped_sim", "ground truth: all 9 coordinates and rates, for logging"),
+    Topic(
+        "/biped/state",
+        "sensor_msgs/msg/JointState",
+        "biped_sim",
+        "ground truth, for logging: the 9 coordinates and rates, then the pseudo-joint 'stance' "
+        "(position = stance code 0 right, 1 left; velocity 0)",
+    ),
     Topic(
         "/biped/markers",
         "visualization_msgs/msg/MarkerArray",
