@@ -1,9 +1,19 @@
 """Shared fixtures: one model per session (building it is cheap, but there is no reason to repeat it)."""
 
+import os
+
 import numpy as np
 import pytest
 
 from biped_core.model import build_model
+
+#: ``./ros2_ws/test.sh --all`` sets this: the long property-based runs use their full example counts.
+THOROUGH = os.environ.get("BIPED_TEST_PROFILE") == "all"
+
+
+def fuzz_examples(thorough: int, fast: int) -> int:
+    """Hypothesis example count: ``thorough`` under ``test.sh --all`` (CI), ``fast`` in the default run."""
+    return thorough if THOROUGH else fast
 
 
 @pytest.fixture(scope="session")

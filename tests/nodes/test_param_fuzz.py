@@ -25,6 +25,8 @@ from biped_core.errors import ParameterError
 from biped_core.gains import LocalGains
 from biped_core.layout import HUMAN, PROSTHESIS, Stance
 
+from ..conftest import fuzz_examples
+
 pytestmark = pytest.mark.ros
 
 INT64 = 2**63 - 1
@@ -255,7 +257,7 @@ def node_with_capture(ctx, sub):
     return node, sent
 
 
-FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(max_examples=fuzz_examples(80, 12), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
 @pytest.mark.parametrize("sub", [HUMAN, PROSTHESIS], ids=["human", "prosthesis"])
@@ -293,7 +295,7 @@ def test_fuzzed_parameter_requests_over_the_parameter_services(ros_context):
     model = Model(rig.node)
     try:
 
-        @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+        @settings(max_examples=fuzz_examples(8, 4), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
         @given(req=request(HUMAN))
         def run(req):
             atomic, params = req
