@@ -71,7 +71,7 @@ def _validate(x, u=None):
 
 
 def stance_acceleration(
-    model: BipedModel, ws: Workspace, x: np.ndarray, u: np.ndarray, stance: Stance, *, validate: bool = True, reuse: bool = False
+    model: BipedModel, ws: Workspace, x: np.ndarray, u: np.ndarray, stance: Stance, *, validate: bool = True
 ) -> np.ndarray:
     """Joint accelerations ddq (9,) of the stance phase; the contact force is left in ``ws``.
 
@@ -85,12 +85,6 @@ def stance_acceleration(
         Which foot is pinned.
     validate : bool
         Check shapes and finiteness (turn off only on hot paths with trusted inputs).
-    reuse : bool
-        Memoize on ``ws``: when the previous call with ``reuse=True`` on this workspace had
-        bit-identical ``x``, ``u`` and ``stance``, return (a copy of) its result and put its contact
-        force back in ``ws`` instead of evaluating again; otherwise evaluate and remember. (The end of
-        :func:`biped_core.simulate.advance` and the next tick's :func:`biped_ros.sensors.sense` ask for
-        the same evaluation.)
 
     Returns
     -------
@@ -99,12 +93,6 @@ def stance_acceleration(
     """
     if validate:
         x, u = _validate(x, u)
-    if reuse:
-        key = (np.asarray(x, dtype=float).tobytes(), np.asarray(u, dtype=float).tobytes(), stance)
-        memo = ws.stance_memo
-        if memo is not None and memo[0] == key:
-            ws.data.lambda_c[:] = memo[2]
-            return memo[1].copy()
     q, dq = x[:NQ], x[NQ:]
     qp = ws.q_pin
     qp[_NB:] = q
@@ -117,10 +105,7 @@ def stance_acceleration(
     a = pin.constraintDynamics(
         model.pin_model, ws.data, qp, v, tau, ws.contact_models[stance], ws.contact_datas[stance], ws.prox
     )
-    ddq = a[_NB:].copy()
-    if reuse:
-        ws.stance_memo = (key, ddq.copy(), np.array(ws.data.lambda_c, dtype=float))
-    return ddq
+    return a[_NB:].copy()
 
 
 def stance_rhs(model: BipedModel, ws: Workspace, x: np.ndarray, u: np.ndarray, stance: Stance, *, validate=True):

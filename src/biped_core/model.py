@@ -259,8 +259,6 @@ class Workspace:
         self.q_pin = np.zeros(nq)
         self.v_pin = np.zeros(model.pin_model.nv)
         self.tau = np.zeros(model.pin_model.nv)
-        #: The last ``stance_acceleration(..., reuse=True)``: ((x bytes, u bytes, stance), ddq, contact force).
-        self.stance_memo = None
         #: The swing height at the state the last ``advance`` returned: (q bytes, stance, ground, s).
         self.swing_memo = None
 
