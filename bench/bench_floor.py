@@ -39,7 +39,7 @@ def _sim_messages():
     from biped_ros import conversions as conv
     from biped_ros import topics as T
     from biped_ros.markers import RobotMarkers
-    from biped_ros.sensors import sense
+    from biped_core.loop import sense
     from biped_ros.stamps import clock_msg
 
     model = build_model()

@@ -86,7 +86,7 @@ def in_process_callback_times(n: int = 3000) -> dict:
     from biped_core.simulate import HybridState
     from biped_ros import conversions as conv
     from biped_ros import topics
-    from biped_ros.sensors import sense
+    from biped_core.loop import sense
     from human_controller_node.node import HumanControllerNode
     from prosthesis_controller_node.node import ProsthesisControllerNode
 

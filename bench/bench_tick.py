@@ -3,7 +3,7 @@
 The loop is the lockstep graph's (tuned gains, 4 steps from the perturbed x*, 1 kHz), with every
 message built and read back as the nodes do it, so each line is the work one node does per tick:
 
-* simulator: ``sense``, the sensor messages, ``/biped/state``, reading the two commands, ``advance``;
+* simulator: ``Plant.sense``, the sensor messages, ``/biped/state``, reading the two commands, ``Plant.step``;
 * controllers: measurement from the messages + ``command``, and the command message.
 
 Publishing, taking and the wake-ups of the three processes are not in here (``bench/bench_floor.py``
@@ -43,28 +43,27 @@ def run(ticks: int) -> dict:
     from biped_core.gait import Gait
     from biped_core.layout import COORDINATE_NAMES, HUMAN, NQ, PROSTHESIS, Stance
     from biped_core.model import build_model
-    from biped_core.simulate import HybridState, SimOptions, advance
+    from biped_core.loop import Plant
+    from biped_core.simulate import HybridState
     from biped_ros import conversions as conv
     from biped_ros.controller_factory import ControllerSettings, make_controller
-    from biped_ros.sensors import ImuNoise, sense
 
     model = build_model()
-    ws = model.create_workspace()
     gains = load_gains_yaml(TUNED)
     hc = make_controller(HUMAN, gains[0], ControllerSettings())
     pc = make_controller(PROSTHESIS, gains[1], ControllerSettings())
     x0 = Gait.load().x_star.copy()
     x0[NQ + COORDINATE_NAMES.index("torso_roll")] += np.deg2rad(-2.0)
-    noise, rng, opts = ImuNoise(), np.random.default_rng(0), SimOptions()
     times = {key: [] for _, key in PIECES}
 
     def loop(n, record):
-        state, u_held, buf = HybridState(0.0, x0.copy(), Stance.RIGHT), np.zeros(6), {}
+        plant, buf = Plant(model, HybridState(0.0, x0.copy(), Stance.RIGHT), 1e-3), {}
         clock = time.perf_counter
         for k in range(n):
             ns = k * 1_000_000
+            state = plant.state
             t0 = clock()
-            f = sense(model, ws, state, u_held, noise, rng)
+            f = plant.sense()
             t1 = clock()
             m = [
                 conv.local_joint_state_to_msg(HUMAN, f.human.q, f.human.dq, stamp_ns=ns, out=buf.get(0)),
@@ -88,9 +87,8 @@ def run(ticks: int) -> dict:
                 {HUMAN.name: conv.effort_command_from_msg(HUMAN, buf[6]), PROSTHESIS.name: conv.effort_command_from_msg(PROSTHESIS, buf[7])}
             )
             t7 = clock()
-            state, _, reason = advance(model, ws, state, u, 1e-3, opts)
+            reason = plant.step(u).fall_reason
             t8 = clock()
-            u_held = u
             if record:
                 for key, dt in (("sense", t1 - t0), ("to_msgs", t2 - t1), ("state_msg", t3 - t2), ("human", t4 - t3),
                                 ("prosthesis", t5 - t4), ("cmd_msgs", t6 - t5), ("from_cmd", t7 - t6), ("advance", t8 - t7)):  # fmt: skip

@@ -380,6 +380,30 @@ def _rk4(model, ws, x, u, stance, h):
     return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+@dataclass(frozen=True)
+class PeriodResult:
+    """One control period of :func:`advance_period`.
+
+    Attributes
+    ----------
+    state : HybridState
+        At t + dt (the stance may have changed); the last valid state if the robot fell.
+    impacts : list of StepRecord
+        Impacts inside the period.
+    fall_reason : str
+        Empty unless the robot fell during the period.
+    ddq : (9,) array or None
+        rad/s^2. Joint accelerations at ``state`` under the held input (the evaluation the fall check
+        needs for the contact force; the next tick's accelerometers read the same one, see
+        :mod:`biped_core.loop`). None when the period ended early (a fall before t + dt).
+    """
+
+    state: HybridState
+    impacts: list
+    fall_reason: str
+    ddq: np.ndarray | None = None
+
+
 def advance(
     model: BipedModel,
     ws: Workspace,
@@ -388,6 +412,22 @@ def advance(
     dt: float,
     options: SimOptions | None = None,
 ) -> tuple[HybridState, list[StepRecord], str]:
+    """Integrate one control period with the input held constant (zero-order hold).
+
+    ``(state, impacts, fall_reason)`` of :func:`advance_period`; see there.
+    """
+    r = advance_period(model, ws, state, u, dt, options)
+    return r.state, r.impacts, r.fall_reason
+
+
+def advance_period(
+    model: BipedModel,
+    ws: Workspace,
+    state: HybridState,
+    u: np.ndarray,
+    dt: float,
+    options: SimOptions | None = None,
+) -> PeriodResult:
     """Integrate one control period with the input held constant (zero-order hold).
 
     Parameters
@@ -400,13 +440,10 @@ def advance(
 
     Returns
     -------
-    state : HybridState
-        At t + dt (the stance may have changed).
-    impacts : list of StepRecord
-        Impacts that happened inside the period (x_start is the state at the step start if known,
-        else the pre-impact state).
-    fall_reason : str
-        Empty unless the robot fell during the period (then ``state`` is the last valid state).
+    PeriodResult
+        The state at t + dt, the impacts inside the period (x_start is the state at the step start if
+        known, else the pre-impact state), the fall reason (empty unless the robot fell: then the
+        state is the last valid one) and the accelerations at the new state.
     """
     opts = options or SimOptions()
     u = check_vector("input u", u, NU)
@@ -428,7 +465,7 @@ def advance(
         hh = min(h, t_end - t)
         xn = _rk4(model, ws, x, u, stance, hh)
         if not np.isfinite(xn).all():
-            return HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, f"state became non-finite at t = {t:.4f} s"
+            return PeriodResult(HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, f"state became non-finite at t = {t:.4f} s")
         s_new = swing_height(model, ws, xn[:NQ], stance, ground)
         armed = lifted or t + hh - step_start >= opts.arm_time
         if armed and s_prev > 0 and s_new <= 0:
@@ -463,10 +500,10 @@ def advance(
             s_prev = swing_height(model, ws, x[:NQ], stance, ground)
             lifted = s_prev > opts.lift_height
             if imp.impulse[2] <= 0:
-                return HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, "non-positive impact impulse"
+                return PeriodResult(HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, "non-positive impact impulse")
             continue
         if armed and not lifted and s_new <= 0:
-            return (
+            return PeriodResult(
                 HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted),
                 impacts,
                 f"swing foot below the ground at lift-off (step {k}, scuffing)",
@@ -475,12 +512,11 @@ def advance(
         t, x, s_prev = t + hh, xn, s_new
     new_state = HybridState(t_end, x, stance, k, step_start, foot_world, x_step_start, lifted)
     ws.swing_memo = (x[:NQ].tobytes(), stance, ground, s_prev)  # s_prev is s(x) here
-    # reuse: the next tick's sensing (biped_ros.sensors.sense) asks for this evaluation again
-    stance_acceleration(model, ws, x, u, stance, validate=False, reuse=True)
+    ddq = stance_acceleration(model, ws, x, u, stance, validate=False)  # for the contact force of the fall check
     reason = _fall_check(model, ws, x, stance, opts, last_contact_force(ws))
     if not reason and t_end - step_start > opts.max_step_time:
         reason = f"no impact within {opts.max_step_time} s (step {k})"
-    return new_state, impacts, reason
+    return PeriodResult(new_state, impacts, reason, ddq)
 
 
 def simulate_sampled(
@@ -501,22 +537,24 @@ def simulate_sampled(
     before the first one arrives is *not* assumed: the first commands are computed from the initial
     state). Records one sample per control period.
     """
-    opts = options or SimOptions()
-    ws = model.create_workspace()
+    from .loop import Plant  # the plant step of the closed loop (it imports this module)
+
     x = check_vector("initial state x0", x0, NX)
-    state = HybridState(0.0, x, Stance(stance0))
+    plant = Plant(model, HybridState(0.0, x, Stance(stance0)), dt, options)
+    ws = plant.ws
     rec = _Recorder()
     queue = []
-    while state.step_index < n_steps:
+    while plant.state.step_index < n_steps:
+        state = plant.state
         u_now = np.asarray(controller(state.t, state.x, state.stance), dtype=float)
         queue.append(u_now)
         u = queue.pop(0) if len(queue) > latency_ticks else queue[0]
         stance_acceleration(model, ws, state.x, u, state.stance, validate=False)
         rec.add(state.t, state.x, u, state.stance, last_contact_force(ws))
-        state, impacts, reason = advance(model, ws, state, u, dt, opts)
-        rec.steps.extend(impacts)
-        if reason:
-            return _fell(rec, reason, raise_on_fall)
+        r = plant.step(u)
+        rec.steps.extend(r.impacts)
+        if r.fall_reason:
+            return _fell(rec, r.fall_reason, raise_on_fall)
     return rec.result("completed")
 
 
@@ -528,6 +566,8 @@ __all__ = [
     "HybridState",
     "simulate",
     "advance",
+    "advance_period",
+    "PeriodResult",
     "simulate_sampled",
     "replace",
 ]

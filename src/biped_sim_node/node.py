@@ -2,15 +2,15 @@
 
 Each tick k (sim time ``k * control_period``, stamped exactly in integer nanoseconds) it publishes
 ``/clock`` and the sensor topics of the table (all with the tick's stamp), then integrates one
-control period with :func:`biped_core.simulate.advance` and the combined torques of the two
+control period with :meth:`biped_core.loop.Plant.step` and the combined torques of the two
 controllers (zero-order hold).
 
 Modes (parameter ``mode``):
 
 ``lockstep`` (default, deterministic)
     publish tick k, wait for BOTH effort commands stamped tick k, integrate, publish tick k+1. With
-    ideal IMUs the run equals the offline loop of the same controllers (:func:`biped_ros.sensors.sense`
-    -> measurement -> ``command`` -> ``advance``) bit for bit. A command missing for
+    ideal IMUs the run equals the offline loop of the same controllers (:class:`biped_core.loop.Plant`:
+    sense -> measurement -> ``command`` -> step) bit for bit. A command missing for
     ``lockstep_timeout`` s stops the run with a message naming the silent node.
 ``realtime``
     tick k starts at wall time ``start + k * control_period / real_time_factor``: publish tick k, take
@@ -56,7 +56,8 @@ from biped_ros.read_only_parameters import declare_read_only
 from biped_core.errors import ParameterError
 from biped_core.layout import ALLOWED_SUBSCRIPTIONS, HUMAN, NQ, NX, PROSTHESIS, SUBSYSTEMS, Stance
 from biped_core.model import build_model
-from biped_core.simulate import HybridState, SimOptions, advance
+from biped_core.loop import ImuNoise, Plant
+from biped_core.simulate import HybridState, SimOptions
 from biped_core.visual import head_length, robot_geometry
 from biped_ros import graph
 def orbit_start(gait_file: str, stance_name: str) -> np.ndarray:
@@ -78,7 +79,6 @@ from biped_ros.conversions import (
     state_to_msg,
 )
 from biped_ros.markers import RobotMarkers
-from biped_ros.sensors import ImuNoise, sense
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
 from biped_ros.stamps import check_real_time_factor, clock_msg, ns_from_stamp, period_ns, seconds
 from biped_ros.stats import Timings
@@ -200,7 +200,6 @@ class BipedSimNode(Node):
                 )
             self.wait_for_subscribers.setdefault(who, set()).add(what)
         self.noise = ImuNoise(p["imu.orientation_std"], p["imu.gyro_std"], tuple(p["imu.gyro_bias"]), p["imu.accel_std"], int(p["imu.seed"]))
-        self.rng = np.random.default_rng(self.noise.seed)
         self.summary_file = p["summary_file"]
         markers_rate = float(p["markers_rate"])
         if not (np.isfinite(markers_rate) and markers_rate >= 0):
@@ -212,11 +211,8 @@ class BipedSimNode(Node):
         self.marker_every = max(1, round(1.0 / (markers_rate * self.dt))) if markers_rate > 0 else 0
 
         self.model = build_model()
-        self.ws = self.model.create_workspace()
-        self.options = SimOptions()
-        self.state = HybridState(0.0, x_start, self.stance0)
+        self.plant = Plant(self.model, HybridState(0.0, x_start, self.stance0), self.dt, SimOptions(), self.noise)
         self.tick = 0
-        self.u_held = np.zeros(HUMAN.nu + PROSTHESIS.nu)
         self.impacts = []
         self.status = ""
         self.reason = ""
@@ -243,6 +239,10 @@ class BipedSimNode(Node):
         self.rejected = 0
         self._received = 0
         self._tick_published_at = 0.0
+
+    @property
+    def state(self) -> HybridState:
+        return self.plant.state
 
     def _declare_parameters(self) -> dict:
         specs = [
@@ -319,7 +319,7 @@ class BipedSimNode(Node):
     def _publish_tick(self) -> None:
         """Measure and publish tick k: the controllers' inputs first, then /clock and the ground truth."""
         ns = self.tick * self.period_ns
-        frame = sense(self.model, self.ws, self.state, self.u_held, self.noise, self.rng)
+        frame = self.plant.sense()
         pub, buf = self._pubs, self._msgs
         cov = self.noise.variances
         out = {
@@ -356,8 +356,8 @@ class BipedSimNode(Node):
 
     def _advance(self, u: np.ndarray) -> None:
         """Integrate one period with ``u`` (THE call into the core) and do the bookkeeping."""
-        state, impacts, reason = advance(self.model, self.ws, self.state, u, self.dt, self.options)
-        self.state, self.u_held = state, u
+        r = self.plant.step(u)
+        impacts, reason = r.impacts, r.fall_reason
         self.tick += 1
         for rec in impacts:
             self.impacts.append(

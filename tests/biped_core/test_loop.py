@@ -1,4 +1,5 @@
-"""The simulator's measurement step: ideal by default, repeatable noise and bias when asked."""
+"""The closed-loop tick of biped_core.loop: the sensing (ideal by default, repeatable noise and bias when
+asked) and the plant step that carries the accelerations of the held command to the next tick's sensors."""
 
 from __future__ import annotations
 
@@ -8,8 +9,11 @@ import pytest
 from biped_core.errors import ParameterError
 from biped_core.layout import NQ, Stance
 from biped_core.simulate import HybridState
-from biped_ros.controller_factory import INITIAL_POSTURE
-from biped_ros.sensors import ImuNoise, sense
+from biped_core.loop import ControllerPair, ImuNoise, Plant, combine_torques, sense
+from biped_core.simulate import SimOptions, advance
+
+#: A bent-knee posture near the gait's (rad), in layout order.
+INITIAL_POSTURE = (0.0, 0.0, 0.05, 0.0, 0.15, 0.05, 0.0, -0.35, 0.6)
 
 
 @pytest.fixture()
@@ -47,3 +51,58 @@ def test_noise_parameters_are_validated(model, ws):
         ImuNoise(gyro_bias=(0.0, 1.0))
     with pytest.raises(ValueError, match="no random generator"):
         sense(model, ws, HybridState(0.0, np.zeros(18), Stance.RIGHT), np.zeros(6), ImuNoise(gyro_std=1.0))
+
+
+class _Constant:
+    """A controller that answers every measurement with the same torques (N m)."""
+
+    def __init__(self, u):
+        self.u = np.asarray(u, dtype=float)
+
+    def command(self, _measurement):
+        return self.u
+
+
+def test_plant_ticks_equal_advance_and_a_fresh_sensing_bit_for_bit(model, ws, state):
+    """The plant carries ddq(x_k+1, u_k) from its step to the next tick's accelerometers: the frame must
+    equal the one sensed from scratch (which evaluates the dynamics again), and the states must equal
+    plain ``advance`` calls. Exact equality: the same functions on the same inputs."""
+    pair = ControllerPair(_Constant([1.0, -2.0, 0.5]), _Constant([0.3, 0.0, -0.7]))
+    plant = Plant(model, state, 1e-3)
+    ref, ref_ws, u_held = state, model.create_workspace(), np.zeros(6)
+    for _ in range(20):
+        frame = plant.sense()
+        fresh = sense(model, ref_ws, ref, u_held)
+        for leg in Stance:
+            assert frame.imu[leg].linear_acceleration.tobytes() == fresh.imu[leg].linear_acceleration.tobytes()
+        u = pair.command(frame)
+        r = plant.step(u)
+        ref, _, reason = advance(model, ref_ws, ref, u, 1e-3, SimOptions())
+        u_held = u
+        assert r.fall_reason == reason == ""
+        assert plant.state.x.tobytes() == ref.x.tobytes()
+
+
+def test_accelerometers_see_the_held_command(model, ws, state):
+    """The specific force depends on the torque held over the last period (zero at tick 0): after a step
+    with a large knee torque the thigh accelerometers differ from the zero-torque reading at the same state."""
+    plant = Plant(model, state, 1e-3)
+    u = combine_torques(np.zeros(3), np.array([0.0, 0.0, 30.0]))
+    plant.step(u)
+    held = plant.sense()
+    zero = sense(model, ws, plant.state, np.zeros(6))
+    diff = max(np.abs(held.imu[leg].linear_acceleration - zero.imu[leg].linear_acceleration).max() for leg in Stance)
+    assert diff > 1e-3  # m/s^2: 30 N m on a ~kg m^2 limb moves the thigh frames' acceleration visibly
+
+
+def test_combine_torques_follows_the_layout():
+    from biped_core.layout import HUMAN, PROSTHESIS
+
+    u = combine_torques(np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0]))
+    np.testing.assert_array_equal(u[list(HUMAN.u_idx)], [1, 2, 3])
+    np.testing.assert_array_equal(u[list(PROSTHESIS.u_idx)], [4, 5, 6])
+
+
+def test_plant_rejects_a_bad_period(model, state):
+    with pytest.raises(ParameterError, match="control period"):
+        Plant(model, state, 0.0)

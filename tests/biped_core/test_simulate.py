@@ -87,10 +87,11 @@ def test_sampled_simulation_converges_to_continuous(model):
 
 
 def test_advance_with_the_workspace_memos_equals_fresh_workspaces(model, gait):
-    """advance reuses the swing height of the state it returned and (with sense) the final stance
-    evaluation: the same states, bit for bit, as with a fresh workspace (no memo) on every call."""
+    """advance reuses the swing height of the state it returned, and advance_period returns the final
+    stance evaluation (the next tick's accelerometers read it): the same states, bit for bit, as with a
+    fresh workspace (no memo) on every call, and the same accelerations as a fresh evaluation."""
     from biped_core.dynamics import last_contact_force, stance_acceleration
-    from biped_core.simulate import HybridState, SimOptions, advance
+    from biped_core.simulate import HybridState, SimOptions, advance, advance_period
 
     x0 = gait.x_star.copy()
     x0[9 + 1] -= 0.03
@@ -98,12 +99,16 @@ def test_advance_with_the_workspace_memos_equals_fresh_workspaces(model, gait):
     a = b = HybridState(0.0, x0, Stance.RIGHT)
     u = np.array([1.0, -2.0, 0.5, 0.3, -0.7, 2.0])
     for k in range(700):  # through the first impact
-        a, ia, ra = advance(model, ws, a, u, 1e-3, SimOptions())
+        r = advance_period(model, ws, a, u, 1e-3, SimOptions())
+        a, ia, ra = r.state, r.impacts, r.fall_reason
+        force = last_contact_force(ws).copy()
         b, ib, rb = advance(model, model.create_workspace(), b, u, 1e-3, SimOptions())
         assert np.array_equal(a.x, b.x) and a.stance == b.stance and a.lifted == b.lifted and ra == rb
         assert [s.t_impact for s in ia] == [s.t_impact for s in ib]
         fresh = model.create_workspace()
         want = stance_acceleration(model, fresh, a.x, u, a.stance, validate=False)
-        got = stance_acceleration(model, ws, a.x, u, a.stance, validate=False, reuse=True)  # the memo of advance
-        assert np.array_equal(got, want) and np.array_equal(last_contact_force(ws), last_contact_force(fresh))
+        if r.ddq is None:  # the period ended early: only with a fall reason
+            assert ra
+            continue
+        assert np.array_equal(r.ddq, want) and np.array_equal(force, last_contact_force(fresh))
     assert b.step_index >= 1

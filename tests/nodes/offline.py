@@ -1,9 +1,9 @@
 """The offline twin of a lockstep ROS run: the same core calls in the same order, no ROS.
 
-Per tick: :func:`biped_ros.sensors.sense` (what the simulator publishes), the two measurements as
-the controller nodes rebuild them (the prosthesis derives psi_2 from the IMU readings with
-:func:`biped_core.kinematics.thigh_angles_from_imu`), one ``command`` per controller, one
-:func:`biped_core.simulate.advance`.
+Per tick: :meth:`biped_core.loop.Plant.sense` (what the simulator publishes), the two measurements as
+the controller nodes rebuild them and one ``command`` per controller
+(:class:`biped_core.loop.ControllerPair`: the prosthesis derives psi_2 from the IMU readings), one
+:meth:`biped_core.loop.Plant.step`.
 """
 
 from __future__ import annotations
@@ -11,12 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 from biped_core.gains import initial_gains
-from biped_core.kinematics import thigh_angles_from_imu
 from biped_core.layout import HUMAN, PROSTHESIS, Stance
-from biped_core.measurements import ProsthesisMeasurement, measure_human, measure_prosthesis
-from biped_core.simulate import HybridState, SimOptions, advance
+from biped_core.loop import ControllerPair, Plant
+from biped_core.measurements import measure_human, measure_prosthesis
+from biped_core.simulate import HybridState
 from biped_ros.controller_factory import ControllerSettings, make_controller
-from biped_ros.sensors import sense
 
 
 def default_controllers(settings: ControllerSettings | None = None):
@@ -44,25 +43,21 @@ def offline_lockstep(model, x0, stance0, human_ctl, prosthesis_ctl, steps: int, 
     reason : str
         Fall reason (empty when the steps were completed).
     """
-    ws = model.create_workspace()
-    state = HybridState(0.0, np.asarray(x0, dtype=float), Stance(stance0))
-    u_held = np.zeros(6)
+    plant = Plant(model, HybridState(0.0, np.asarray(x0, dtype=float), Stance(stance0)), dt)
+    pair = ControllerPair(human_ctl, prosthesis_ctl)
     xs, impacts, reason = [], [], ""
-    changes, last = 0, state.stance
-    while state.step_index < steps:
-        frame = sense(model, ws, state, u_held)
-        xs.append(state.x.copy())
+    changes, last = 0, plant.state.stance
+    while plant.state.step_index < steps:
+        frame = plant.sense()
+        xs.append(plant.state.x.copy())
         if frame.phase.stance != last:
             changes += 1
             last = frame.phase.stance
             if switch is not None and changes == switch[0]:
-                human_ctl, prosthesis_ctl = switch[1], switch[2]
-        psi, dpsi = thigh_angles_from_imu(frame.imu[Stance.LEFT], frame.imu[Stance.RIGHT])
-        pm = ProsthesisMeasurement(frame.prosthesis_q, frame.prosthesis_dq, psi, dpsi, frame.phase)
-        u = np.concatenate([human_ctl.command(frame.human), prosthesis_ctl.command(pm)])
-        state, imp, reason = advance(model, ws, state, u, dt, SimOptions())
-        u_held = u
-        impacts += imp
+                pair = ControllerPair(switch[1], switch[2])
+        r = plant.step(pair.command(frame))
+        impacts += r.impacts
+        reason = r.fall_reason
         if reason:
             break
     return np.array(xs), impacts, reason

@@ -68,7 +68,7 @@ def test_state_effort_phase_imu_round_trips_are_bit_exact(rng):
 def test_prosthesis_measurement_from_messages_matches_the_core(model, ws):
     """psi_2 derived from the IMU messages equals the core's thigh_angles on the same state."""
     from biped_ros.controller_factory import INITIAL_POSTURE
-    from biped_ros.sensors import sense
+    from biped_core.loop import sense
     from biped_core.measurements import measure_prosthesis
 
     rng = np.random.default_rng(3)
