@@ -119,38 +119,31 @@ import cvxpy as cp
 import numpy as np
 
 from . import _validate as v
-from ._sdp import LinearizedSDP, SDPSolution
+from . import statuses as st
+from ._bmi import BMISolver, _lin
 from .linalg import best_mu_cyclic, lyapunov_start_cyclic, product, spectral_radius
+from .start import DEFAULT_SEED, lower_radius, natural_scale, LinearizedRadius
 
-#: Outer-loop statuses.
-STATUSES = ("converged", "max_iter", "stalled", "infeasible", "solver_failed", "evaluation_failed", "time_limit")
+#: Outer-loop statuses (re-exported from :mod:`bmi_tuner.statuses`, which also lists the inner ones).
+STATUSES = st.STATUSES
+BMI_STATUSES = st.BMI_STATUSES
 
 _SOLVERS = {"CLARABEL": cp.CLARABEL, "SCS": cp.SCS}
 
-#: Trust-region constants (dimensionless).
-_TR_GOOD, _TR_POOR = 0.5, 0.25
-_R_W_MAX = 0.9  # < 1 keeps I + D > 0
-_R_COLLAPSED = 1e-9
 #: Relative step below which the outer iteration is at a fixed point (status 'stalled').
 _STEP_STALLED = 1e-9
-_LINE_SEARCH = (1.0, 0.5, 0.25)
-_EXTRAPOLATE = (2.0, 4.0, 8.0)
-_CROSSING_BISECTIONS = 8
 #: The default mu_min = 1 - target^2 is capped so that a tiny target still leaves a usable floor.
 _MU_MIN_DEFAULT_CAP = 0.99
-#: The SDP asks for mu >= 1.5 * floor (when the current point allows it) so that linearization errors
-#: still leave the exact mu above the floor.
-_FLOOR_SDP = 1.5
-#: Phase 1 minimizes -mu + c * eta / r0^2 (r0 the initial trust radius, so the weight does not depend
-#: on the units of xi), c = 2e-2, divided by 10 each time phase 1 stalls with mu below the floor, down
-#: to 1e-6; a stall there with mu <= 0 means 'infeasible'.
-_PHASE1_ETA_WEIGHT = 2e-2
-_PHASE1_ETA_WEIGHT_MIN = 1e-6
-#: Phase 1 has stalled after this many consecutive rounds (rejected ones included) that raised mu by
-#: less than _PHASE1_MIN_GAIN (mu is dimensionless, of order one).
-_PHASE1_SLOW_ROUNDS = 3
-_PHASE1_MIN_GAIN = 1e-3
-
+#: Phase 0 runs while rho(A) >= max(target, _PHASE0_GOAL): it makes the linearization Schur (with
+#: this margin) before the first BMI; below it the BMI's own phases take over.
+_PHASE0_GOAL = 1.0 - 1e-3
+#: Eigendecomposition budget of phase 0 per outer iteration (each costs O(n^3 + p n^2)).
+_PHASE0_MAX_EVALS = 3000
+#: Outer line search on the TRUE Jacobian: a step that does not lower rho(A(xi)) is retried at these
+#: fractions; the outer radius (a bound on ||dxi|| for phase 0 and the BMI's first trust radius)
+#: becomes the accepted length, or 1/8 of the step if none was accepted.
+_OUTER_BACKTRACK = (0.5, 0.25)
+_OUTER_REJECT_SHRINK = 0.125
 
 @dataclass(frozen=True)
 class IterationRecord:
@@ -187,8 +180,18 @@ class IterationRecord:
         Why the BMI stopped: ``"local_optimum"``, ``"stalled"``, ``"max_inner"``, ``"bmi_time_limit"``, ``"time_limit"``,
         ``"infeasible"``, ``"solver_failed"``, or ``"phase1_incomplete"``: phase 1 used all
         ``max_inner`` SDPs while mu was still <= 0 but rising; the step was taken anyway (it lowers
-        the certified bound of A_hat) and the next outer iteration continues the search. This is the
-        one departure from the paper, which has no iteration budget per BMI.
+        the certified bound of A_hat) and the next outer iteration continues the search; or
+        ``"phase0"``: phase 0 alone reached the target on the linearization and the true Jacobian
+        confirmed it (no SDP was needed; mu is then that of the Lyapunov matrix of A_hat). The
+        constants are in :mod:`bmi_tuner.statuses`.
+    phase0_rho : float
+        ``rho(A_hat)`` at the end of phase 0 (NaN if phase 0 did not run, i.e. rho(A) was already
+        below ``max(target, 0.999)``).
+    phase0_starts : int
+        BFGS runs of phase 0 (1 + perturbed restarts; 0 if it did not run).
+    step_fraction : float
+        Fraction of the BMI's dxi taken by the outer line search on the true Jacobian (1: the whole
+        step; 0: none lowered rho(A), the outer radius shrinks and the iteration is repeated).
     """
 
     iteration: int
@@ -204,6 +207,9 @@ class IterationRecord:
     sdp_seconds: float
     solver_status: str
     bmi_status: str
+    phase0_rho: float = math.nan
+    phase0_starts: int = 0
+    step_fraction: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -256,243 +262,12 @@ class TuneResult:
 
 def format_record(r: IterationRecord) -> str:
     """One progress line for an outer iteration."""
+    p0 = "" if r.phase0_starts == 0 else f"phase 0 rho_hat {r.phase0_rho:.4f} ({r.phase0_starts} start(s)), "
+    frac = "" if r.step_fraction == 1.0 else f", step x{r.step_fraction:g}"
     return (
-        f"[bmi] iter {r.iteration}: rho {r.rho_start:.4f} -> {r.rho:.4f} (rho_hat {r.rho_hat:.4f}, mu {r.mu:.4g}, "
-        f"||dxi|| {r.step_norm:.3g}, {r.inner_iterations} SDPs, {r.seconds:.2f} s, {r.bmi_status})"
+        f"[bmi] iter {r.iteration}: rho {r.rho_start:.4f} -> {r.rho:.4f} ({p0}rho_hat {r.rho_hat:.4f}, mu {r.mu:.4g}, "
+        f"||dxi|| {r.step_norm:.3g}{frac}, {r.inner_iterations} SDPs, {r.seconds:.2f} s, {r.bmi_status})"
     )
-
-
-@dataclass
-class _BMIOutcome:
-    dxi: np.ndarray
-    W: np.ndarray
-    mu: float
-    status: str
-    mu_start: float = math.nan
-    inner: int = 0
-    phase1: int = 0
-    sdp_seconds: float = 0.0
-    solver_status: str = ""
-    fallbacks: int = 0
-
-
-def _normalize(Ws):
-    """Scale the tuple of Lyapunov matrices jointly so that the smallest eigenvalue over all is 1.
-
-    The LMIs are jointly homogeneous in (W_1, ..., W_m). Returns the scaled tuple and the joint
-    condition number ``max lambda_max / min lambda_min`` (``(None, inf)`` if one is not positive
-    definite).
-    """
-    Ws = tuple(0.5 * (W + W.T) for W in Ws)
-    evs = [np.linalg.eigvalsh(W) for W in Ws]
-    lo = min(e[0] for e in evs)
-    hi = max(e[-1] for e in evs)
-    if lo <= 0 or not all(np.all(np.isfinite(e)) for e in evs):
-        return None, math.inf
-    return tuple(W / lo for W in Ws), hi / lo
-
-
-def _blend(W0, W1, t):
-    """``(1 - t) W0 + t W1`` factor by factor (convex for 0 <= t <= 1; t > 1 extrapolates)."""
-    return tuple((1.0 - t) * a + t * b for a, b in zip(W0, W1))
-
-
-class _Tuner:
-    def __init__(self, n, p, opts):
-        self.n, self.p, self.o = n, p, opts
-        t0 = time.perf_counter()
-        self.sdp = LinearizedSDP(n, p, opts["eps"], opts["m"])
-        self.sdp.setup_seconds = time.perf_counter() - t0
-        self.compiled = False
-
-    def _solve_sdp(self, out: _BMIOutcome) -> SDPSolution:
-        sol = self.sdp.solve(self.o["solver"])
-        out.inner += 1
-        out.sdp_seconds += sol.seconds
-        if sol.usable or self.o["fallback"] is None:
-            return sol
-        fb = self.sdp.solve(self.o["fallback"])
-        out.inner += 1
-        out.sdp_seconds += fb.seconds
-        if fb.usable:
-            return SDPSolution(fb.W, fb.dxi, fb.mu, fb.objective, fb.status, fb.solver, fb.seconds,
-                               note=f"{fb.solver} fallback after {sol.solver}: {sol.status}")
-        return SDPSolution(None, None, math.nan, math.nan, f"{sol.solver}: {sol.status}; {fb.solver}: {fb.status}", fb.solver, sol.seconds + fb.seconds)
-
-    def solve_bmi(self, F, S, W_prev, bmi_deadline, total_deadline) -> _BMIOutcome:
-        """One BMI at the factors F (list of m (n, n)) with sensitivities S (list of m (p, n, n)).
-
-        W (and every candidate) is a tuple of m Lyapunov matrices (m = 1: one).
-        """
-        o, p = self.o, self.p
-        eps = o["eps"]
-        self.sdp.set_outer(F, S)
-
-        def exact_mu(d, W):
-            return best_mu_cyclic(_lin(F, S, d), W) - eps
-
-        W, _ = lyapunov_start_cyclic(F, o["kappa"])
-        W, _ = _normalize(W)
-        d = np.zeros(p)
-        mu = exact_mu(d, W)
-        if W_prev is not None:
-            mu_prev = exact_mu(d, W_prev)
-            if mu_prev > mu:
-                W, mu = W_prev, mu_prev
-        out = _BMIOutcome(d, W, mu, "max_inner", mu_start=mu)
-        phase = 1 if mu < o["mu_min"] else 2
-        mu_min = o["mu_min"]
-        floor = min(mu_min, mu)  # phase-2 floor of mu, fixed once phase 2 starts
-        floor_target = mu_min
-
-        r0 = o["trust_radius"]
-        if r0 is None:
-            # Scale-free default: a step that can change A by about max(rho(A), 1) (spectral norm of
-            # the (n^2, p) matrix of vec(A_k) = largest change of ||A||_F per unit step).
-            gain = float(np.linalg.norm(np.hstack([Sj.reshape(p, -1) for Sj in S]), 2))
-            r0 = max(spectral_radius(product(F)) ** (1.0 / len(F)), 1.0) / gain if gain > 0 else 1.0
-        w1 = [_PHASE1_ETA_WEIGHT]  # phase-1 weight of eta (continuation: divided by 10 when phase 1 stalls)
-
-        def weights():
-            if phase == 1:
-                return 1.0, w1[0] / r0**2
-            return o["w"], 1.0
-
-        def merit(m, dd):
-            wm, we = weights()
-            return -wm * m + we * float(dd @ dd)
-
-        r_xi, r_W = r0, 0.5
-        f = merit(mu, d)
-        slow = 0  # consecutive phase-1 rounds that raised mu by less than _PHASE1_MIN_GAIN
-        last_status = ""
-        while True:
-            if out.inner >= o["max_inner"]:
-                out.status = "max_inner"
-                break
-            now = time.perf_counter()
-            if total_deadline is not None and now > total_deadline:
-                out.status = "time_limit"
-                break
-            if bmi_deadline is not None and now > bmi_deadline:
-                out.status = "bmi_time_limit"
-                break
-            wm, we = weights()
-            mu_before = mu
-            mu_lb = (mu - 10.0) if phase == 1 else min(_FLOOR_SDP * floor, mu)
-            self.sdp.set_point(d, W, mu, r_dxi=r_xi, r_W=r_W, w_mu=wm, w_eta=we, mu_lb=mu_lb)
-            if not self.compiled:
-                self.sdp.compile(o["solver"])
-                self.compiled = True
-            sol = self._solve_sdp(out)
-            last_status = sol.status if not sol.note else f"{sol.status} ({sol.note})"
-            if sol.note:
-                out.fallbacks += 1
-            if phase == 1:
-                out.phase1 = out.inner
-            if not sol.usable:
-                out.status = "solver_failed"
-                break
-            pred = f - sol.objective
-            # Exact acceptance with a backtracking line search on the segment from the current point
-            # to the candidate (W(t) is a convex combination of positive definite matrices).
-            accepted, t_acc = False, 0.0
-            floor_ok = -math.inf if phase == 1 else floor
-            for t in _LINE_SEARCH:
-                W_t, cond = _normalize(_blend(W, sol.W, t))
-                if W_t is None or cond > o["kappa"]:
-                    continue
-                d_t = d + t * (sol.dxi - d)
-                mu_t = exact_mu(d_t, W_t)
-                f_t = merit(mu_t, d_t)
-                if mu_t >= floor_ok and f_t < f:
-                    accepted, t_acc = True, t
-                    break
-            if accepted and t_acc == 1.0:
-                # The model is often pessimistic along a good direction (ratio ~ 1 with short steps):
-                # try longer steps on the same direction while the exact objective keeps falling.
-                for t in _EXTRAPOLATE:
-                    W_t2, cond2 = _normalize(_blend(W, sol.W, t))
-                    if W_t2 is None or cond2 > o["kappa"]:
-                        break
-                    d_t2 = d + t * (sol.dxi - d)
-                    mu_t2 = exact_mu(d_t2, W_t2)
-                    f_t2 = merit(mu_t2, d_t2)
-                    if not (mu_t2 >= floor_ok and f_t2 < f_t):
-                        break
-                    t_acc, W_t, d_t, mu_t, f_t, cond = t, W_t2, d_t2, mu_t2, f_t2, cond2
-            if accepted and phase == 1 and mu_t >= _FLOOR_SDP * floor_target and mu < floor_target:
-                # The step crosses the floor: take the shortest part of it that still reaches
-                # 1.5 * floor (bisection on the exact mu), so phase 2 starts with a small dxi.
-                lo, hi = 0.0, t_acc
-                W_sel, d_sel, mu_sel = W_t, d_t, mu_t
-                for _ in range(_CROSSING_BISECTIONS):
-                    mid = 0.5 * (lo + hi)
-                    W_m, cond_m = _normalize(_blend(W, sol.W, mid))
-                    d_m = d + mid * (sol.dxi - d)
-                    mu_m = exact_mu(d_m, W_m) if W_m is not None and cond_m <= o["kappa"] else -math.inf
-                    if mu_m >= _FLOOR_SDP * floor_target:
-                        hi, W_sel, d_sel, mu_sel = mid, W_m, d_m, mu_m
-                    else:
-                        lo = mid
-                W_t, d_t, mu_t = W_sel, d_sel, mu_sel
-                f_t = merit(mu_t, d_t)
-            if accepted:
-                decrease = f - f_t
-                ratio = decrease / pred if pred > 0 else 0.0
-                step = t_acc * math.sqrt(float((sol.dxi - d) @ (sol.dxi - d))) / r_xi
-                d, W, mu, f = d_t, W_t, mu_t, f_t
-                if t_acc >= 1.0 and ratio > _TR_GOOD and step > 0.5:
-                    r_xi *= 2.0
-                    r_W = min(2.0 * r_W, _R_W_MAX)
-                elif ratio < _TR_POOR:
-                    r_xi *= 0.5
-                    r_W *= 0.5
-                small = decrease <= o["inner_ftol"] * max(1.0, abs(f))
-            else:
-                r_xi *= 0.25
-                r_W *= 0.25
-                small = False
-            # A negative prediction is solver inaccuracy (the current point is feasible for the SDP),
-            # not convergence.
-            tiny_pred = 0.0 <= pred <= 1e-2 * o["inner_ftol"] * max(1.0, abs(f))
-            if phase == 1:
-                gain = mu - mu_before
-                slow = slow + 1 if gain < _PHASE1_MIN_GAIN else 0
-            if o["verbose"] >= 2:
-                print(f"    [inner {out.inner}] phase {phase}: {sol.solver} {sol.status} {sol.seconds:.3f} s, "
-                      f"{'accepted t=' + format(t_acc, 'g') if accepted else 'rejected'}, mu {mu:.5g}, objective {f:.6g}, "
-                      f"predicted decrease {pred:.3g}, radii ({r_xi:.3g}, {r_W:.3g})", flush=True)
-            if phase == 1:
-                if mu >= mu_min:
-                    phase, floor = 2, mu_min
-                    f = merit(mu, d)
-                    continue
-                if slow >= _PHASE1_SLOW_ROUNDS or tiny_pred or r_xi < _R_COLLAPSED:
-                    slow = 0
-                    if w1[0] > _PHASE1_ETA_WEIGHT_MIN:
-                        w1[0] *= 0.1
-                        r_xi, r_W = max(r_xi, r0), max(r_W, 0.5)
-                        f = merit(mu, d)
-                        continue
-                    if mu <= 0:
-                        out.status = "infeasible"
-                        break
-                    phase, floor = 2, min(mu_min, mu)
-                    f = merit(mu, d)
-                    continue
-            else:
-                if small or tiny_pred:
-                    out.status = "local_optimum"
-                    break
-                if r_xi < _R_COLLAPSED:
-                    out.status = "stalled"
-                    break
-        out.dxi, out.W, out.mu = d, W, mu
-        out.solver_status = last_status
-        if out.fallbacks and "fallback" not in last_status:
-            out.solver_status += f" ({out.fallbacks} round(s) used the fallback solver)"
-        return out
 
 
 def _insensitive_unstable_modes(A, S, tol=1e-9) -> list:
@@ -532,6 +307,9 @@ def tune(
     time_limit: float | None = None,
     progress: Callable[[IterationRecord], None] | None = None,
     verbose: bool | int = False,
+    phase0: bool = True,
+    restarts: int = 5,
+    seed: int = DEFAULT_SEED,
 ) -> TuneResult:
     """Tune xi so that the Jacobian A(xi) of a return map becomes Schur stable (iterative BMI).
 
@@ -565,9 +343,10 @@ def tune(
     inner_ftol : float, > 0
         Relative decrease of the BMI objective below which a BMI is considered solved.
     trust_radius : float, > 0, or None
-        Initial trust radius for ``||dxi - dxi0||`` in each BMI (units of xi). None (default): the
-        step that can change A by about ``max(rho(A), 1)``, i.e. ``max(rho(A), 1) / ||[vec A_k]||_2``,
-        which does not depend on how xi is scaled.
+        Initial trust radius for ``||dxi - dxi0||`` in each BMI (units of xi). None (default,
+        scale-free): the length of phase 0's step or of the last accepted outer step, at least the
+        step that can change A by about ``max(rho(A), 1)`` (``max(rho(A), 1) / ||[vec A_k]||_2``) and
+        at most the outer radius; none of these depends on how xi is scaled.
     solver, fallback_solver : {"SCS", "CLARABEL"}, fallback may be None
         Conic solver, and the one retried when the first returns no usable point. SCS (first-order,
         warm-started) is the default because it is 6-8x faster here than Clarabel (interior point),
@@ -586,6 +365,14 @@ def tune(
     verbose : bool or int
         ``True``/1: print one line per outer iteration (:func:`format_record`); 2: also one line per
         convex solve (phase, solver status and time, accepted step length, mu, trust radii).
+    phase0 : bool
+        Run phase 0 (:mod:`bmi_tuner.start`: BFGS on ``rho(A_hat(dxi))`` with exact eigenvalue
+        gradients) before a BMI whenever ``rho(A(xi)) >= max(target, 0.999)``. False: the BMI alone,
+        as in the paper.
+    restarts : int, >= 0
+        Perturbed restarts of phase 0 when a run ends with ``rho(A_hat) >= 1``.
+    seed : int, >= 0
+        Seed of those perturbations (runs are deterministic for a given seed).
 
     Returns
     -------
@@ -607,7 +394,7 @@ def tune(
     v.check_callable("sensitivity", sensitivity)
     xi = v.check_xi0(xi0)
     o = _check_options(1, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_ftol, trust_radius,
-                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose)
+                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0, restarts, seed)
     p = xi.size
     n_box = []
 
@@ -642,6 +429,9 @@ def tune_product(
     time_limit: float | None = None,
     progress: Callable[[IterationRecord], None] | None = None,
     verbose: bool | int = False,
+    phase0: bool = True,
+    restarts: int = 5,
+    seed: int = DEFAULT_SEED,
 ) -> TuneResult:
     """:func:`tune` for a Jacobian that is a product ``A = A_m ... A_1`` (e.g. a period-two gait).
 
@@ -664,7 +454,7 @@ def tune_product(
         ``sensitivities(xi) -> sequence of m (p, n, n) ndarrays``, ``[j][k] = dA_j/dxi_k``.
     xi0 : (p,) array_like
         Starting parameters.
-    w, max_iter, target, kappa, eps, max_inner, inner_ftol, trust_radius : see :func:`tune`
+    w, max_iter, target, kappa, eps, max_inner, inner_ftol, trust_radius, phase0, restarts, seed : see :func:`tune`
     mu_min : float in (0, 1) or None
         As in :func:`tune`; the default is ``1 - target**(2/m)`` (capped at 0.99), so that the
         certified bound ``(1 - mu)^{m/2}`` meets the target.
@@ -692,7 +482,7 @@ def tune_product(
                               "for a single Jacobian use tune()")
     m = len(first)
     o = _check_options(m, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_ftol, trust_radius,
-                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose)
+                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0, restarts, seed)
     n_box = []
     cache = {"first": first}
 
@@ -719,7 +509,8 @@ def tune_product(
 
 
 def _check_options(m, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_ftol, trust_radius,
-                   solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose) -> dict:
+                   solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0=True, restarts=5,
+                   seed=DEFAULT_SEED) -> dict:
     w = v.positive("w", w)
     max_iter = v.positive_int("max_iter", max_iter)
     target = v.in_range("target", target, 0.0, 1.0, hint="; it is a bound on the spectral radius, e.g. 0.999 or 0.5")
@@ -749,13 +540,14 @@ def _check_options(m, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_
         time_limit = v.positive("time_limit", time_limit)
     if progress is not None:
         v.check_callable("progress", progress)
+    if not isinstance(phase0, (bool, np.bool_)):
+        raise v.BMIOptionError(f"phase0 must be True or False, got {phase0!r}")
+    restarts = v.positive_int("restarts", restarts, minimum=0)
+    seed = v.positive_int("seed", seed, minimum=0)
     return dict(m=m, w=w, max_iter=max_iter, target=target, mu_min=mu_min, kappa=kappa, eps=eps, max_inner=max_inner,
                 inner_ftol=inner_ftol, trust_radius=trust_radius, solver=names["solver"], fallback=names["fallback_solver"],
-                bmi_time_limit=bmi_time_limit, time_limit=time_limit, progress=progress, verbose=int(verbose))
-
-
-def _lin(factors, S, dxi):
-    return [F + np.tensordot(dxi, Sj, axes=1) for F, Sj in zip(factors, S)]
+                bmi_time_limit=bmi_time_limit, time_limit=time_limit, progress=progress, verbose=int(verbose),
+                phase0=bool(phase0), restarts=restarts, seed=seed)
 
 
 def _product_sensitivity(factors, S) -> np.ndarray:
@@ -769,108 +561,200 @@ def _product_sensitivity(factors, S) -> np.ndarray:
     return out
 
 
-def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
-    m, target, kappa, max_inner = o["m"], o["target"], o["kappa"], o["max_inner"]
-    progress, verbose, time_limit = o["progress"], o["verbose"], o["time_limit"]
-    F = factors_of(xi, "xi0")
-    for j, Fj in enumerate(F):
-        v.check_finite("jacobian(xi0)" if m == 1 else f"jacobians(xi0)[{j}]", Fj)
-    n, p = F[0].shape[0], xi.size
-    rho = spectral_radius(product(F))
-    history: list[IterationRecord] = []
-    tuner = None
+def _default_radius(F, S) -> float:
+    """The BMI's first trust radius without any accepted step yet: the step that can change A by about
+    ``max(rho(A), 1)`` (spectral norm of the (n^2 m, p) matrix of the vec(A_jk))."""
+    return natural_scale(LinearizedRadius(F, S), spectral_radius(product(F)) ** (1.0 / len(F)))
 
-    def out_W(Ws):
-        if Ws is None:
+
+class _Outer:
+    """The outer iteration's state: the iterate, its factors, and the scale-free outer radius.
+
+    ``radius`` bounds ||dxi|| for phase 0 and the outer line search (inf until the true Jacobian first
+    disagrees with the linearization); ``last_step`` is the length of the last accepted outer step, the
+    natural first trust radius of the next BMI when the user gives none.
+    """
+
+    def __init__(self, factors_of, sens_of, xi, o, t_start):
+        self.factors_of, self.sens_of, self.o, self.t_start = factors_of, sens_of, o, t_start
+        self.xi = xi
+        self.F = factors_of(xi, "xi0")
+        for j, Fj in enumerate(self.F):
+            v.check_finite("jacobian(xi0)" if o["m"] == 1 else f"jacobians(xi0)[{j}]", Fj)
+        self.rho = spectral_radius(product(self.F))
+        self.history: list[IterationRecord] = []
+        self.solver = None
+        self.W = None
+        self.radius = math.inf
+        self.last_step = None
+        self.deadline = None if o["time_limit"] is None else t_start + o["time_limit"]
+
+    def finish(self, status, message):
+        o = self.o
+        setup = 0.0 if self.solver is None else self.solver.sdp.setup_seconds
+        W = None if self.W is None else (self.W[0] if o["m"] == 1 else tuple(self.W))
+        return TuneResult(self.xi.copy(), self.rho, status, message, len(self.history), tuple(self.history),
+                          time.perf_counter() - self.t_start, o["target"], W, setup)
+
+    def add(self, rec):
+        self.history.append(rec)
+        _report(rec, self.o["progress"], self.o["verbose"])
+
+    def evaluate(self, xi, where):
+        """True factors at xi, or None if they hold NaN/inf."""
+        F = self.factors_of(xi, where)
+        return F if all(np.all(np.isfinite(Fj)) for Fj in F) else None
+
+    def phase0(self, S, bmi_deadline):
+        """Phase 0 (:mod:`bmi_tuner.start`) when the linearization is not yet Schur with margin."""
+        o = self.o
+        goal = max(o["target"], _PHASE0_GOAL)
+        if not o["phase0"] or self.rho < goal:
             return None
-        return Ws[0] if m == 1 else tuple(Ws)
+        deadline = min((t for t in (bmi_deadline, self.deadline) if t is not None), default=None)
+        return lower_radius(self.F, S, goal=goal,
+                            radius=self.radius, restarts=o["restarts"], max_evals=_PHASE0_MAX_EVALS,
+                            deadline=deadline, seed=o["seed"] + len(self.history))
 
-    def finish(status, message, W=None):
-        setup = 0.0 if tuner is None else tuner.sdp.setup_seconds
-        return TuneResult(xi.copy(), rho, status, message, len(history), tuple(history), time.perf_counter() - t_start, target, out_W(W), setup)
+    def line_search(self, dxi, it):
+        """Outer acceptance on the TRUE Jacobian: the first of dxi, dxi/2, dxi/4 that lowers rho(A(xi)).
 
-    if rho < target:
-        return finish("converged", f"rho(A(xi0)) = {rho:.6g} < target {target:g} already; nothing to do")
+        Returns ``(t, F_new, rho_new)``; ``t = 0`` if none did (F_new None if an evaluation was not
+        finite). Updates the outer radius.
+        """
+        norm = float(np.linalg.norm(dxi))
+        for t in (1.0,) + _OUTER_BACKTRACK:
+            F_new = self.evaluate(self.xi + t * dxi, f"xi at iteration {it + 1}")
+            if F_new is None:
+                return t, None, math.nan
+            rho_new = spectral_radius(product(F_new))
+            if rho_new < self.rho or norm == 0.0:
+                if t < 1.0:
+                    self.radius = t * norm
+                elif math.isfinite(self.radius):
+                    self.radius = max(self.radius, 2.0 * norm)
+                return t, F_new, rho_new
+        self.radius = _OUTER_REJECT_SHRINK * norm
+        return 0.0, None, self.rho
 
-    bound = "sqrt(1 - mu)" if m == 1 else f"(1 - mu)^({m}/2)"
-    W_prev = None
-    deadline_total = None if time_limit is None else t_start + time_limit
+
+def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
+    """The outer iteration: phase 0, one BMI, the outer line search; see the module docstring."""
+    m, target, kappa, max_inner = o["m"], o["target"], o["kappa"], o["max_inner"]
+    run = _Outer(factors_of, sens_of, xi, o, t_start)
+    if run.rho < target:
+        return run.finish(st.CONVERGED, f"rho(A(xi0)) = {run.rho:.6g} < target {target:g} already; nothing to do")
+    n, p = run.F[0].shape[0], xi.size
+    S = None
     for it in range(o["max_iter"]):
-        S = sens_of(xi, f"xi at iteration {it}")
-        if not all(np.all(np.isfinite(Sj)) for Sj in S):
-            if it == 0:
-                for Sj in S:
-                    v.check_finite("sensitivity(xi0)", Sj)
-            return finish("evaluation_failed", f"sensitivity(xi) returned non-finite values at outer iteration {it}; xi is the last iterate with finite values", W_prev)
-        if tuner is None:
-            tuner = _Tuner(n, p, o)
+        if S is None:
+            S = sens_of(run.xi, f"xi at iteration {it}")
+            if not all(np.all(np.isfinite(Sj)) for Sj in S):
+                if it == 0:
+                    for Sj in S:
+                        v.check_finite("sensitivity(xi0)", Sj)
+                return run.finish(st.EVALUATION_FAILED, f"sensitivity(xi) returned non-finite values at outer iteration {it}; xi is the last iterate with finite values")
         t_bmi = time.perf_counter()
-        setup_before = tuner.sdp.setup_seconds
         bmi_deadline = None if o["bmi_time_limit"] is None else t_bmi + o["bmi_time_limit"]
-        res = tuner.solve_bmi(F, S, W_prev, bmi_deadline, deadline_total)
-        bmi_seconds = time.perf_counter() - t_bmi - (tuner.sdp.setup_seconds - setup_before)
-        rho_hat = spectral_radius(product(_lin(F, S, res.dxi)))
+        p0 = run.phase0(S, bmi_deadline)
+        d0 = None if p0 is None else p0.d
+        rho_start = run.rho
+        if p0 is not None and p0.rho < target:
+            # Phase 0 reached the target on the linearization: if the true Jacobian agrees, no BMI is needed.
+            t, F_new, rho_new = run.line_search(d0, it)
+            if F_new is not None and rho_new < target:
+                Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
+                mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
+                run.xi, run.F, run.rho, run.W = run.xi + t * d0, F_new, rho_new, Wc
+                nd = t * float(np.linalg.norm(d0))
+                run.add(IterationRecord(it, rho_start, rho_new, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                        "", st.PHASE0, p0.rho, p0.starts, t))
+                return run.finish(st.CONVERGED, f"rho(A(xi)) = {rho_new:.6g} < target {target:g} after {it + 1} outer iteration(s) "
+                                  f"(phase 0 reached it on the linearization; {p0.starts} start(s), {p0.evaluations} eigendecompositions)")
+        if run.solver is None:
+            run.solver = BMISolver(n, p, o)
+        setup_before = run.solver.sdp.setup_seconds
+        if o["trust_radius"] is not None:
+            r0 = o["trust_radius"]
+        else:
+            # Scale-free: the length of phase 0's step or of the last accepted outer step, never below the
+            # sensitivity scale, never above the outer radius.
+            r0 = max([_default_radius(run.F, S)] + [x for x in (run.last_step, None if d0 is None else float(np.linalg.norm(d0))) if x])
+            r0 = min(r0, run.radius) if math.isfinite(run.radius) and run.radius > 0 else r0
+        res = run.solver.solve(run.F, S, run.W, bmi_deadline, run.deadline, d0=d0, r0=r0)
+        bmi_seconds = time.perf_counter() - t_bmi - (run.solver.sdp.setup_seconds - setup_before)
+        rho_hat = spectral_radius(product(_lin(run.F, S, res.dxi)))
         step_norm = float(np.linalg.norm(res.dxi))
-        rho_start = rho
+        p0_rho, p0_starts = (math.nan, 0) if p0 is None else (p0.rho, p0.starts)
 
-        def record(rho_after):
-            return IterationRecord(it, rho_start, rho_after, rho_hat, res.mu, step_norm**2, step_norm, res.inner, res.phase1,
-                                   bmi_seconds, res.sdp_seconds, res.solver_status, res.status)
+        def record(rho_after, t=1.0):
+            nd = t * step_norm
+            return IterationRecord(it, rho_start, rho_after, rho_hat, res.mu, nd**2, nd, res.inner, res.phase1,
+                                   bmi_seconds, res.sdp_seconds, res.solver_status, res.status, p0_rho, p0_starts, t)
 
         feasible = res.mu > 0
-        phase1_cut = not feasible and res.status in ("max_inner", "bmi_time_limit") and res.mu > res.mu_start
-        if phase1_cut:
+        if not feasible and res.status in (st.MAX_INNER, st.BMI_TIME_LIMIT) and (res.mu > res.mu_start or rho_hat < rho_start):
             # Phase 1 ran out of its budget while still improving: not a proof of infeasibility. Take
             # the step (it lowers the certified bound of A_hat) and let the next outer iteration go on.
-            res.status = "phase1_incomplete" + ("" if res.status == "max_inner" else " (bmi_time_limit)")
-        elif res.status == "infeasible" or not feasible:
-            rec = record(rho)
-            history.append(rec)
-            _report(rec, progress, verbose)
-            if res.status == "solver_failed":
-                return finish("solver_failed", f"the conic solver failed in phase 1 of outer iteration {it} ({res.solver_status}) before a feasible point was found; xi is the last accepted iterate", W_prev)
-            if res.status == "time_limit":
-                return finish("time_limit", f"time limit reached in phase 1 of outer iteration {it} (best mu {res.mu:.3g} <= 0); xi is the last accepted iterate", W_prev)
-            A_full = product(F)
-            modes = _insensitive_unstable_modes(A_full, S[0] if m == 1 else _product_sensitivity(F, S))
-            why = ""
-            if modes:
-                why = (f" The Jacobian has eigenvalue(s) {', '.join(f'{z:.4g}' for z in modes)} of modulus >= 1 "
-                       "that no parameter moves to first order (zero sensitivity): no choice of xi can stabilize them.")
-            evs = [np.linalg.eigvalsh(Wj) for Wj in res.W]
-            cond = max(e[-1] for e in evs) / min(e[0] for e in evs)
-            if cond >= 0.5 * kappa:
-                why += (f" The Lyapunov matrix reached cond(W) = {cond:.3g}, near the bound kappa = {kappa:g}:"
-                        " a larger kappa may make the BMI feasible.")
-            how = ("converged" if res.status == "infeasible" else
-                   f"reached max_inner = {max_inner} SDPs (raise max_inner if mu was still increasing)" if res.status == "max_inner" else
-                   f"stopped ({res.status})")
-            return finish("infeasible",
-                          f"the BMI of outer iteration {it} has no feasible point: phase 1 (maximize mu) {how} at mu = {res.mu:.4g} <= 0 "
-                          f"after {res.inner} SDPs, i.e. the local search found no dxi with rho(A_hat) < 1 (best certified bound {bound} = "
-                          f"{max(1.0 - res.mu, 0.0) ** (m / 2):.4g}; rho(A) = {rho:.4g}).{why} xi is the last accepted iterate "
-                          f"({'xi0' if it == 0 else f'xi after {it} iterations'}).", W_prev)
-        xi_new = xi + res.dxi
-        F_new = factors_of(xi_new, f"xi at iteration {it + 1}")
-        if not all(np.all(np.isfinite(Fj)) for Fj in F_new):
-            rec = record(math.nan)
-            history.append(rec)
-            _report(rec, progress, verbose)
-            return finish("evaluation_failed", f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values", res.W)
-        xi, F, W_prev = xi_new, F_new, res.W
-        rho = spectral_radius(product(F))
-        rec = record(rho)
-        history.append(rec)
-        _report(rec, progress, verbose)
-        if rho < target:
-            return finish("converged", f"rho(A(xi)) = {rho:.6g} < target {target:g} after {it + 1} outer iteration(s)", W_prev)
-        if step_norm <= _STEP_STALLED * max(1.0, float(np.linalg.norm(xi))):
-            return finish("stalled", f"the BMI of outer iteration {it} returned dxi ~ 0 (||dxi|| = {step_norm:.3g}): xi is a fixed "
-                          f"point of the iteration with rho(A(xi)) = {rho:.6g} >= target {target:g}; a larger w, a larger "
-                          "mu_min or a different xi0 may help", W_prev)
-        if deadline_total is not None and time.perf_counter() > deadline_total:
-            return finish("time_limit", f"time limit of {time_limit:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {rho:.6g} >= target {target:g}", W_prev)
-    return finish("max_iter", f"rho(A(xi)) = {rho:.6g} is still >= target {target:g} after max_iter = {o['max_iter']} outer iterations", W_prev)
+            res.status = st.PHASE1_INCOMPLETE if res.status == st.MAX_INNER else st.PHASE1_INCOMPLETE_TIME
+        elif res.status == st.INFEASIBLE or not feasible:
+            run.add(record(run.rho, 0.0))
+            if res.status == st.SOLVER_FAILED:
+                return run.finish(st.SOLVER_FAILED, f"the conic solver failed in phase 1 of outer iteration {it} ({res.solver_status}) before a feasible point was found; xi is the last accepted iterate")
+            if res.status == st.TIME_LIMIT:
+                return run.finish(st.TIME_LIMIT, f"time limit reached in phase 1 of outer iteration {it} (best mu {res.mu:.3g} <= 0); xi is the last accepted iterate")
+            return run.finish(st.INFEASIBLE, _infeasible_message(run, S, res, p0, it))
+        t, F_new, rho_new = run.line_search(res.dxi, it)
+        if t > 0 and F_new is None:
+            run.add(record(math.nan, t))
+            return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values")
+        if t == 0.0:
+            # No fraction of the step lowered the true rho: keep xi (and S), shrink the outer radius, retry.
+            run.add(record(run.rho, 0.0))
+            if step_norm <= _STEP_STALLED * max(1.0, float(np.linalg.norm(run.xi))):
+                return run.finish(st.STALLED, f"the BMI of outer iteration {it} returned dxi ~ 0 (||dxi|| = {step_norm:.3g}): xi is a fixed "
+                                  f"point of the iteration with rho(A(xi)) = {run.rho:.6g} >= target {target:g}; a larger w, a larger "
+                                  "mu_min or a different xi0 may help")
+        else:
+            run.xi, run.F, run.W = run.xi + t * res.dxi, F_new, res.W
+            run.rho, run.last_step, S = rho_new, t * step_norm, None
+            run.add(record(rho_new, t))
+            if run.rho < target:
+                return run.finish(st.CONVERGED, f"rho(A(xi)) = {run.rho:.6g} < target {target:g} after {it + 1} outer iteration(s)")
+            if step_norm <= _STEP_STALLED * max(1.0, float(np.linalg.norm(run.xi))):
+                return run.finish(st.STALLED, f"the BMI of outer iteration {it} returned dxi ~ 0 (||dxi|| = {step_norm:.3g}): xi is a fixed "
+                                  f"point of the iteration with rho(A(xi)) = {run.rho:.6g} >= target {target:g}; a larger w, a larger "
+                                  "mu_min or a different xi0 may help")
+        if run.deadline is not None and time.perf_counter() > run.deadline:
+            return run.finish(st.TIME_LIMIT, f"time limit of {o['time_limit']:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {run.rho:.6g} >= target {target:g}")
+    return run.finish(st.MAX_ITER, f"rho(A(xi)) = {run.rho:.6g} is still >= target {target:g} after max_iter = {o['max_iter']} outer iterations")
+
+
+def _infeasible_message(run, S, res, p0, it) -> str:
+    """Why the BMI of outer iteration ``it`` has no feasible point, with the evidence found."""
+    m, kappa = run.o["m"], run.o["kappa"]
+    bound = "sqrt(1 - mu)" if m == 1 else f"(1 - mu)^({m}/2)"
+    A_full = product(run.F)
+    modes = _insensitive_unstable_modes(A_full, S[0] if m == 1 else _product_sensitivity(run.F, S))
+    why = ""
+    if modes:
+        why = (f" Certificate: the Jacobian has eigenvalue(s) {', '.join(f'{z:.4g}' for z in modes)} of modulus >= 1 "
+               "that no parameter moves to first order (zero sensitivity): no choice of xi can stabilize them.")
+    if p0 is not None and p0.rho >= 1.0:
+        why += (f" Phase 0 found no point with rho(A_hat) < 1 from {p0.starts} start(s) (best {p0.rho:.4g},"
+                f" {p0.evaluations} eigendecompositions).")
+    evs = [np.linalg.eigvalsh(Wj) for Wj in res.W]
+    cond = max(e[-1] for e in evs) / min(e[0] for e in evs)
+    if cond >= 0.5 * kappa:
+        why += (f" The Lyapunov matrix reached cond(W) = {cond:.3g}, near the bound kappa = {kappa:g}:"
+                " a larger kappa may make the BMI feasible.")
+    how = ("converged" if res.status == st.INFEASIBLE else
+           f"reached max_inner = {run.o['max_inner']} SDPs (raise max_inner if mu was still increasing)" if res.status == st.MAX_INNER else
+           f"stopped ({res.status})")
+    return (f"the BMI of outer iteration {it} has no feasible point: phase 1 (maximize mu) {how} at mu = {res.mu:.4g} <= 0 "
+            f"after {res.inner} SDPs, i.e. the local search found no dxi with rho(A_hat) < 1 (best certified bound {bound} = "
+            f"{max(1.0 - res.mu, 0.0) ** (m / 2):.4g}; rho(A) = {run.rho:.4g}).{why} xi is the last accepted iterate "
+            f"({'xi0' if it == 0 else f'xi after {it} iterations'}).")
 
 
 def _report(rec: IterationRecord, progress, verbose: bool) -> None:

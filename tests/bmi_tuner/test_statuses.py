@@ -15,7 +15,7 @@ def small():
 
 
 def test_clarabel_as_primary_solver(small):
-    res = tune(small.jacobian, small.sensitivity, small.xi0, solver="clarabel", fallback_solver=None)
+    res = tune(small.jacobian, small.sensitivity, small.xi0, solver="clarabel", fallback_solver=None, phase0=False)
     assert res.status == "converged", res.message
     assert all("fallback" not in r.solver_status for r in res.history)
 
@@ -33,7 +33,7 @@ def _failing_for(name, monkeypatch):
 
 def test_fallback_solver_is_used_and_reported(small, monkeypatch):
     _failing_for(("SCS",), monkeypatch)
-    res = tune(small.jacobian, small.sensitivity, small.xi0)
+    res = tune(small.jacobian, small.sensitivity, small.xi0, phase0=False)
     assert res.status == "converged", res.message
     assert "CLARABEL fallback after SCS" in res.history[0].solver_status
     # each round costs two solves (the failed one and the fallback)
@@ -42,7 +42,7 @@ def test_fallback_solver_is_used_and_reported(small, monkeypatch):
 
 def test_both_solvers_failing_is_solver_failed(small, monkeypatch):
     _failing_for(("SCS", "CLARABEL"), monkeypatch)
-    res = tune(small.jacobian, small.sensitivity, small.xi0)
+    res = tune(small.jacobian, small.sensitivity, small.xi0, phase0=False)
     assert res.status == "solver_failed"
     assert "forced failure" in res.message and "last accepted iterate" in res.message
     np.testing.assert_array_equal(res.xi, small.xi0)

@@ -1,0 +1,268 @@
+r"""Phase 0 of the tuner: lower the spectral radius of the linearized Jacobian before the first BMI.
+
+Why (the diagnosis, ``bench/sof_benchmark.py --diagnose``)
+----------------------------------------------------------
+Phase 1 of a BMI maximizes mu in ``[[W, A_hat W], [*, (1 - mu) W]] > 0`` from the Lyapunov matrix of
+``A / gamma``. Far from stability this is a poor local model: the W that certifies the current
+(large) radius is shaped by the dominant unstable modes, every round moves W and dxi only inside a
+trust region around it, and the exact mu (a spectral norm ``1 - ||W^{-1/2} A_hat W^{1/2}||^2``) is a
+max over directions that the linearized SDP sees only to first order. On static-output-feedback
+problems posed through the Euler map ``A = I + h (A_c + B K C)`` the radius, mu and the sensitivities
+are all O(h): the trust region starts at the scale of the sensitivities and phase 1 "stalls" on
+gains of mu below its (absolute) thresholds, so it reported "infeasible" where a stabilizing K exists.
+
+What phase 0 does
+-----------------
+It minimizes ``f(d) = rho(A_hat(d))``, ``A_hat(d) = prod_j (A_j + sum_k d_k dA_j/dxi_k)`` (the same
+linearization the BMI uses; exact for affine problems), a function that is smooth wherever the
+dominant eigenvalue is simple, with its exact gradient
+
+    d|lambda| / dd_k = Re(conj(lambda) v^H dA_hat/dd_k u) / (|lambda| v^H u)
+
+(u, v right and left eigenvectors of ``A_hat``; for a product the sensitivity of the product follows
+from the product rule, applied to the vectors ``u`` and ``v`` only). The method is BFGS with the
+weak Wolfe line search of Lewis & Overton ("Nonsmooth optimization via quasi-Newton methods",
+Math. Programming 141, 2013), which keeps working on functions like rho that are nonsmooth on a set
+of measure zero (a strong Wolfe search, as in scipy's BFGS, stalls there). It has no scale of its
+own: the first step is the one that would reach the goal by linear extrapolation,
+``-(f - goal) g / ||g||^2``, and BFGS's first update rescales the inverse Hessian by ``s^T y / y^T y``.
+
+The search stops at the first point below ``goal`` (the tuner passes its target), at a stationary
+point, or on its budget. If it ends with ``rho >= 1`` it restarts from deterministic perturbations of
+the best point (seeded generator; perturbation lengths grow geometrically from the natural step
+scale ``max(rho, 1) / ||[vec A_k]||_2`` or ``||d_best||``, whichever is larger). Every evaluation is
+an eigendecomposition of an n x n matrix: no SDP, no call of the user's callables.
+
+A step is confined to ``||d|| <= radius`` (the outer trust region of :mod:`bmi_tuner.algorithm`,
+which starts unbounded and shrinks only when the true Jacobian disagrees with the linearization), by
+cutting each line-search trial back to the ball.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Weak Wolfe constants (Armijo c1, curvature c2) of Lewis & Overton's line search.
+_WOLFE_C1, _WOLFE_C2 = 1e-4, 0.9
+#: Bisection/doubling steps of one line search before it gives up (a nonsmooth kink).
+_LINE_SEARCH_STEPS = 40
+#: Relative change of f below which a BFGS run has stopped moving.
+_F_STALL = 1e-12
+#: Perturbation lengths of the restarts, as multiples of the natural step scale.
+_RESTART_SCALES = (0.1, 0.3, 1.0, 3.0, 0.03, 10.0)
+#: Default seed of the restart perturbations (deterministic runs).
+DEFAULT_SEED = 0
+
+
+@dataclass(frozen=True)
+class Phase0Result:
+    """Outcome of :func:`lower_radius`.
+
+    Attributes
+    ----------
+    d : (p,) array
+        Best step found (``||d|| <= radius``).
+    rho : float
+        ``rho(A_hat(d))``.
+    rho0 : float
+        ``rho(A_hat(0))``, the radius at the start.
+    evaluations : int
+        Eigendecompositions spent.
+    starts : int
+        BFGS runs (1 + restarts).
+    seconds : float
+    reached : bool
+        ``rho < goal``.
+    """
+
+    d: np.ndarray
+    rho: float
+    rho0: float
+    evaluations: int
+    starts: int
+    seconds: float
+    reached: bool
+
+
+def _left_right(factors):
+    """``L_j = A_m ... A_{j+1}`` and ``R_j = A_{j-1} ... A_1`` for the product rule."""
+    m, n = len(factors), factors[0].shape[0]
+    right = [np.eye(n)]
+    for F in factors[:-1]:
+        right.append(F @ right[-1])
+    left = [np.eye(n)] * m
+    acc = np.eye(n)
+    for j in range(m - 1, -1, -1):
+        left[j] = acc
+        acc = acc @ factors[j]
+    return left, right
+
+
+class LinearizedRadius:
+    """``f(d) = rho(prod_j (F_j + sum_k d_k S_jk))`` and its gradient (p,), counted.
+
+    Parameters
+    ----------
+    factors : list of m (n, n) arrays
+    sens : list of m (p, n, n) arrays
+    """
+
+    def __init__(self, factors, sens):
+        self.F = [np.asarray(F, dtype=float) for F in factors]
+        self.S = [np.asarray(S, dtype=float) for S in sens]
+        self.p = self.S[0].shape[0]
+        self.evaluations = 0
+
+    def matrices(self, d):
+        return [F + np.tensordot(d, S, axes=1) for F, S in zip(self.F, self.S)]
+
+    def __call__(self, d):
+        """``(rho, grad)``; ``(inf, 0)`` where the eigenvectors are numerically dependent."""
+        self.evaluations += 1
+        mats = self.matrices(d)
+        P = mats[0]
+        for M in mats[1:]:
+            P = M @ P
+        lam, VR = np.linalg.eig(P)
+        if not np.all(np.isfinite(lam)):
+            return math.inf, np.zeros(self.p)
+        i = int(np.argmax(np.abs(lam)))
+        u = VR[:, i]
+        try:
+            # row i of VR^{-1}: the left eigenvector of lam_i, scaled so that v^H u = 1
+            vh = np.linalg.solve(VR.T, np.eye(P.shape[0])[:, i])
+        except np.linalg.LinAlgError:
+            return float(np.abs(lam[i])), np.zeros(self.p)
+        r = float(np.abs(lam[i]))
+        if len(mats) == 1:
+            dl = np.einsum("i,kij,j->k", vh, self.S[0], u)
+        else:
+            left, right = _left_right(mats)
+            dl = sum(np.einsum("i,kij,j->k", vh @ L, S, R @ u) for L, S, R in zip(left, self.S, right))
+        grad = np.real(np.conj(lam[i]) * dl) / max(r, 1e-300)
+        if not np.all(np.isfinite(grad)):
+            grad = np.zeros(self.p)
+        return r, grad
+
+
+def natural_scale(fn: LinearizedRadius, rho0: float) -> float:
+    """Step length that changes the Jacobian by about ``max(rho, 1)``: ``max(rho, 1) / ||[vec A_k]||_2``."""
+    gain = float(np.linalg.norm(np.hstack([S.reshape(fn.p, -1) for S in fn.S]), 2))
+    return max(rho0, 1.0) / gain if gain > 0 else 1.0
+
+
+def _clip(d, radius):
+    nd = float(np.linalg.norm(d))
+    return d if nd <= radius else d * (radius / nd)
+
+
+def _bfgs(fn, d0, f0, g0, goal, radius, max_evals, deadline):
+    """One BFGS run with the weak Wolfe line search; returns the best (d, f)."""
+    p = d0.size
+    x, f, g = d0, f0, g0
+    best = (x, f)
+    H = None
+    while fn.evaluations < max_evals and f >= goal:
+        if deadline is not None and time.perf_counter() > deadline:
+            break
+        gg = float(g @ g)
+        if gg <= 0 or not math.isfinite(gg):
+            break
+        step = -g * ((f - goal) / gg) if H is None else -(H @ g)
+        slope = float(g @ step)
+        if slope >= 0:  # H lost positive definiteness numerically: restart from steepest descent
+            H = None
+            step = -g * ((f - goal) / gg)
+            slope = float(g @ step)
+        lo, hi, t = 0.0, math.inf, 1.0
+        found = None
+        for _ in range(_LINE_SEARCH_STEPS):
+            if fn.evaluations >= max_evals:
+                break
+            xt = _clip(x + t * step, radius)
+            ft, gt = fn(xt)
+            if ft < best[1]:
+                best = (xt, ft)
+            if ft < goal:
+                return best
+            if not (ft <= f + _WOLFE_C1 * t * slope):
+                hi = t  # too long: sufficient decrease fails
+            elif float(gt @ step) < _WOLFE_C2 * slope and float(np.linalg.norm(x + t * step)) <= radius:
+                lo = t  # too short: the slope is still steep (and the ball allows a longer step)
+            else:
+                found = (xt, ft, gt)
+                break
+            t = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * lo
+        if found is None:
+            break  # no weak Wolfe point: a kink (or the budget); the best point is kept
+        xt, ft, gt = found
+        s, y = xt - x, gt - g
+        sy = float(s @ y)
+        if sy > 0:
+            if H is None:
+                H = (sy / float(y @ y)) * np.eye(p)
+            rho_ = 1.0 / sy
+            Hy = H @ y
+            H = H - rho_ * (np.outer(s, Hy) + np.outer(Hy, s)) + (rho_ * rho_ * float(y @ Hy) + rho_) * np.outer(s, s)
+        if abs(f - ft) <= _F_STALL * max(1.0, abs(f)):
+            x, f, g = xt, ft, gt
+            break
+        x, f, g = xt, ft, gt
+    return best
+
+
+def lower_radius(factors, sens, *, goal: float, radius: float = math.inf, restarts: int = 5, max_evals: int = 2000,
+                 deadline: float | None = None, seed: int = DEFAULT_SEED) -> Phase0Result:
+    """Minimize ``rho(A_hat(d))`` over ``||d|| <= radius`` until it is below ``goal`` (phase 0).
+
+    Parameters
+    ----------
+    factors : list of m (n, n) arrays
+        The factors ``A_j(xi)`` of the Jacobian (m = 1: the Jacobian).
+    sens : list of m (p, n, n) arrays
+        Their sensitivities ``dA_j/dxi_k``.
+    goal : float
+        Stop at the first point with ``rho < goal``.
+    radius : float
+        Bound on ``||d||`` (inf: none).
+    restarts : int
+        Perturbed restarts allowed when a run ends with ``rho >= 1``.
+    max_evals : int
+        Budget of eigendecompositions over all runs.
+    deadline : float or None
+        ``time.perf_counter()`` value after which the search stops.
+    seed : int
+        Seed of the restart perturbations.
+
+    Returns
+    -------
+    Phase0Result
+    """
+    t0 = time.perf_counter()
+    fn = LinearizedRadius(factors, sens)
+    p = fn.p
+    d0 = np.zeros(p)
+    f0, g0 = fn(d0)
+    best_d, best_f = d0, f0
+    starts = 0
+    rng = np.random.default_rng(seed)
+    scale0 = natural_scale(fn, f0)
+    x, f, g = d0, f0, g0
+    while True:
+        starts += 1
+        d, fd = _bfgs(fn, x, f, g, goal, radius, max_evals, deadline)
+        if fd < best_f:
+            best_d, best_f = d, fd
+        if best_f < goal or best_f < 1.0 or starts > restarts or fn.evaluations >= max_evals:
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            break
+        length = _RESTART_SCALES[(starts - 1) % len(_RESTART_SCALES)] * max(scale0, float(np.linalg.norm(best_d)))
+        z = rng.standard_normal(p)
+        x = _clip(best_d + length * z / np.linalg.norm(z), radius)
+        f, g = fn(x)
+    return Phase0Result(best_d, float(best_f), float(f0), fn.evaluations, starts, time.perf_counter() - t0, bool(best_f < goal))
