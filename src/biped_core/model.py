@@ -25,14 +25,27 @@ import pinocchio as pin
 
 from .errors import ParameterError
 from .layout import COORDINATE_NAMES, NQ, Stance
+from .subject import SegmentInertial, Subject, validate_segment
 
 GRAVITY = 9.81  # m/s^2
 
 
-def load_de_leva_table() -> dict:
-    """Load the de Leva (1996) segment table shipped in ``biped_core/data/de_leva_1996.json``."""
+def load_de_leva_table(sex: str = "male") -> dict:
+    """Load the de Leva (1996) segment table of ``sex`` shipped in ``biped_core/data/de_leva_1996.json``.
+
+    Returns
+    -------
+    dict
+        ``source``, ``reference_subject``, ``segments`` and ``model_assumptions`` (the assembly geometry,
+        shared by both sexes and scaled with stature).
+    """
     with resources.files("biped_core").joinpath("data/de_leva_1996.json").open() as fh:
-        return json.load(fh)
+        table = json.load(fh)
+    if sex == "male":
+        return {k: v for k, v in table.items() if k != "female"}
+    if sex == "female":
+        return {**table["female"], "model_assumptions": table["model_assumptions"]}
+    raise ParameterError(f"sex {sex!r}: the de Leva (1996) tables are 'male' and 'female'")
 
 
 @dataclass(frozen=True)
@@ -50,12 +63,21 @@ class BodyParameters:
         studies. Bounds [0.5, 1.5]. Default 1.
     human_mass_scale : float
         Multiplies mass and inertia of the torso and right leg. Bounds [0.5, 1.5]. Default 1.
+    sex : {"male", "female"}
+        de Leva (1996) table. Default "male".
+    prosthesis_thigh, prosthesis_shank : SegmentInertial or None
+        Rigid-body data of the left (prosthetic) thigh-socket and shank links, replacing the intact
+        segment; None (default) = the intact segment. Validated by
+        :func:`biped_core.subject.validate_segment`. ``prosthesis_mass_scale`` applies on top.
     """
 
     total_mass_kg: float = 75.0
     height_m: float = 1.75
     prosthesis_mass_scale: float = 1.0
     human_mass_scale: float = 1.0
+    sex: str = "male"
+    prosthesis_thigh: SegmentInertial | None = None
+    prosthesis_shank: SegmentInertial | None = None
 
     def __post_init__(self):
         bounds = {
@@ -68,6 +90,12 @@ class BodyParameters:
             value = getattr(self, name)
             if not (np.isfinite(value) and lo <= value <= hi):
                 raise ParameterError(f"BodyParameters.{name} = {value!r} is outside [{lo}, {hi}]")
+        if self.sex not in ("male", "female"):
+            raise ParameterError(f"BodyParameters.sex = {self.sex!r}: use 'male' or 'female'")
+        lengths = segment_lengths(self.sex, self.height_m)
+        for name, seg, link in (("prosthesis_thigh", self.prosthesis_thigh, "thigh"), ("prosthesis_shank", self.prosthesis_shank, "shank")):
+            if seg is not None:
+                validate_segment(seg, lengths[link], f"BodyParameters.{name}")
 
 
 @dataclass(frozen=True)
@@ -101,6 +129,21 @@ def _upright_segment(mass, length, com_from_top, r_sag, r_trans, r_long, top_z):
     return pin.Inertia(mass, np.array([0.0, 0.0, top_z - com_from_top]), inertia)
 
 
+def segment_lengths(sex: str, height_m: float) -> dict[str, float]:
+    """Joint-to-joint lengths of the leg links for a subject of ``sex`` and stature ``height_m``, m.
+
+    Returns ``{"thigh": hip to knee, "shank": knee to the point foot}`` (the extent along -z a
+    prosthetic segment's centre of mass must lie within).
+    """
+    table = load_de_leva_table(sex)
+    s = height_m / table["reference_subject"]["stature_m"]
+    seg = table["segments"]
+    return {
+        "thigh": seg["thigh"]["length_m"] * s,
+        "shank": (seg["shank"]["length_m"] + table["model_assumptions"]["ankle_height_m"]) * s,
+    }
+
+
 def segment_table(params: BodyParameters) -> dict[str, Segment]:
     """Segment masses, lengths, CMs and inertias of the model links for ``params``.
 
@@ -110,9 +153,11 @@ def segment_table(params: BodyParameters) -> dict[str, Segment]:
         ``"torso"`` (trunk + head + both arms, frame at the pelvis centre MIDH, z up),
         ``"thigh"`` (frame at the hip joint, z along the thigh towards the knee is -z),
         ``"shank"`` (shank + foot lumped, frame at the knee), each a :class:`Segment`,
-        plus the geometry scalars ``hip_separation`` and ``foot_depth`` (knee to point foot) in m.
+        ``"left_thigh"`` and ``"left_shank"`` (the prosthetic side: the intact segment or the
+        prosthesis of ``params``), plus the geometry scalars ``hip_separation`` and ``foot_depth`` (knee to
+        point foot) in m.
     """
-    table = load_de_leva_table()
+    table = load_de_leva_table(params.sex)
     seg = table["segments"]
     ref = table["reference_subject"]
     geo = table["model_assumptions"]
@@ -171,10 +216,18 @@ def segment_table(params: BodyParameters) -> dict[str, Segment]:
             length=length,
         )
 
+    def prosthetic(seg: SegmentInertial | None, intact: Segment) -> Segment:
+        if seg is None:
+            return intact
+        return Segment(mass=float(seg.mass_kg), com=seg.com, inertia=seg.inertia, length=intact.length)
+
+    thigh_seg, shank_seg = to_segment(thigh, l_thigh, 1.0), to_segment(shank, foot_depth, 1.0)
     return {
         "torso": to_segment(torso, 0.0, params.human_mass_scale),
-        "thigh": to_segment(thigh, l_thigh, 1.0),
-        "shank": to_segment(shank, foot_depth, 1.0),
+        "thigh": thigh_seg,
+        "shank": shank_seg,
+        "left_thigh": prosthetic(params.prosthesis_thigh, thigh_seg),
+        "left_shank": prosthetic(params.prosthesis_shank, shank_seg),
         "hip_separation": geo["hip_joint_separation_m"] * s,
         "foot_depth": foot_depth,
     }
@@ -203,6 +256,8 @@ class BipedModel:
         kg.
     leg_length : float
         Hip joint to point foot with the knee straight, m.
+    subject : Subject
+        The subject the model was built for (:data:`biped_core.subject.DEFAULT_SUBJECT` by default).
     """
 
     params: BodyParameters
@@ -215,7 +270,25 @@ class BipedModel:
     contact_models: dict
     total_mass: float
     leg_length: float
+    subject: Subject = None
     _pin_q_offset: int = field(default=3, repr=False)
+
+    @property
+    def is_symmetric(self) -> bool:
+        """True if the left leg is the mirror image of the right one (mass, CM and inertia to 1e-12
+        relative), so the left stance step of a gait is the mirror of the right one."""
+        pm = self.pin_model
+        for name in ("hip_pitch", "knee"):
+            r, l = pm.inertias[pm.getJointId(f"right_{name}")], pm.inertias[pm.getJointId(f"left_{name}")]
+            mirror = np.diag([1.0, -1.0, 1.0])
+            ok = (
+                abs(r.mass - l.mass) <= 1e-12 * r.mass
+                and np.allclose(mirror @ r.lever, l.lever, rtol=0, atol=1e-12)
+                and np.allclose(mirror @ r.inertia @ mirror, l.inertia, rtol=0, atol=1e-12 * np.abs(r.inertia).max())
+            )
+            if not ok:
+                return False
+        return True
 
     def create_workspace(self) -> "Workspace":
         """Fresh mutable scratch memory (Pinocchio Data + constraint data) for this model."""
@@ -265,19 +338,32 @@ class Workspace:
         self.swing_memo = None
 
 
-def build_model(params: BodyParameters | None = None) -> BipedModel:
-    """Assemble the Pinocchio tree of the biped for the given anthropometry.
+def build_model(params: BodyParameters | Subject | None = None, *, subject: Subject | None = None) -> BipedModel:
+    """Assemble the Pinocchio tree of the biped for the given anthropometry or subject.
 
     Parameters
     ----------
-    params : BodyParameters, optional
-        Defaults to ``BodyParameters()`` (75 kg, 1.75 m).
+    params : BodyParameters or Subject, optional
+        Defaults to ``BodyParameters()`` (75 kg, 1.75 m, male, intact legs = today's model). A
+        :class:`~biped_core.subject.Subject` is converted with :meth:`Subject.body_parameters`.
+    subject : Subject, optional
+        Recorded as ``model.subject`` when ``params`` are BodyParameters derived from it (e.g. with mass
+        scales for a mismatch study).
 
     Returns
     -------
     BipedModel
     """
+    from .subject import DEFAULT_SUBJECT
+
+    if isinstance(params, Subject):
+        subject, params = params, params.body_parameters()
     params = params or BodyParameters()
+    if subject is None:
+        subject = DEFAULT_SUBJECT if params == BodyParameters() else Subject(
+            name="from_body_parameters", sex=params.sex, body_mass_kg=params.total_mass_kg, height_m=params.height_m,
+            prosthesis_thigh=params.prosthesis_thigh, prosthesis_shank=params.prosthesis_shank,
+        )
     segs = segment_table(params)
     model = pin.Model()
     model.name = "biped_3d_9dof"
@@ -303,7 +389,7 @@ def build_model(params: BodyParameters | None = None) -> BipedModel:
         hip_at = pin.SE3(np.eye(3), np.array([0.0, side * 0.5 * segs["hip_separation"], 0.0]))
         j_hr = add_joint(j_pitch, pin.JointModelRX(), hip_at, f"{prefix}_hip_roll")
         j_hp = add_joint(j_hr, pin.JointModelRY(), eye, f"{prefix}_hip_pitch")
-        thigh = segs["thigh"]
+        thigh = segs["left_thigh" if stance is Stance.LEFT else "thigh"]
         model.appendBodyToJoint(
             j_hp, pin.Inertia(thigh.mass * scale, thigh.com, thigh.inertia * scale), eye
         )
@@ -311,7 +397,7 @@ def build_model(params: BodyParameters | None = None) -> BipedModel:
         hip_frame[stance] = model.getFrameId(f"{prefix}_hip_pitch")
         knee_at = pin.SE3(np.eye(3), np.array([0.0, 0.0, -thigh.length]))
         j_k = add_joint(j_hp, pin.JointModelRY(), knee_at, f"{prefix}_knee")
-        shank = segs["shank"]
+        shank = segs["left_shank" if stance is Stance.LEFT else "shank"]
         model.appendBodyToJoint(j_k, pin.Inertia(shank.mass * scale, shank.com, shank.inertia * scale), eye)
         model.addBodyFrame(f"{prefix}_shank", j_k, eye, -1)
         foot_at = pin.SE3(np.eye(3), np.array([0.0, 0.0, -segs["foot_depth"]]))
@@ -345,4 +431,5 @@ def build_model(params: BodyParameters | None = None) -> BipedModel:
         contact_models=contact_models,
         total_mass=total_mass,
         leg_length=segs["thigh"].length + segs["shank"].length,
+        subject=subject,
     )
