@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import GaitFileError, NonFiniteError, ParameterError, RobotFell, StateShapeError
+from .subject import SubjectMismatchError
 
-USER_ERRORS = (GaitFileError, ParameterError, StateShapeError, NonFiniteError, FileNotFoundError)
+USER_ERRORS = (GaitFileError, ParameterError, StateShapeError, NonFiniteError, FileNotFoundError, SubjectMismatchError)
 
 
 def _fail(msg: str) -> int:
@@ -36,31 +37,46 @@ def gait_main(argv=None) -> int:
     d.add_argument("--out", type=Path, default=None, help="output .npz (default: the shipped gait file)")
     d.add_argument("--max-iter", type=int, default=60, help="iteration budget of each optimizer stage")
     d.add_argument("--no-cost", action="store_true", help="skip the CMT minimization (feasible point only)")
+    d.add_argument("--guess", type=Path, default=None,
+                   help="gait .npz whose design starts the search (default for an asymmetric subject: the shipped gait)")
     c = sub.add_parser("check", help="re-simulate the shipped (or given) gait through the full model")
     c.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.add_argument("--allow-subject-mismatch", action="store_true",
+                   help="deliberate mismatch test: run a gait designed for another subject")
     pl = sub.add_parser("plot", help="PNGs of joints, torques, ground reaction forces and stick figures")
     pl.add_argument("--gait", type=Path, default=None)
     pl.add_argument("--out", type=Path, required=True, help="output directory")
+    for sp in (d, c, pl):
+        sp.add_argument("--subject", type=Path, default=None,
+                        help="subject/device YAML (ros2_ws/subjects/); default: today's subject")
     args = p.parse_args(argv)
 
     from .gait import Gait, default_gait_path
     from .model import build_model
+    from .subject import check_subject_match, subject_or_default
 
-    model = build_model()
     try:
+        subject = subject_or_default(args.subject)
+        model = build_model(subject)
         if args.cmd == "design":
             return _gait_design(model, args)
         gait = Gait.load(args.gait)
+        mismatch = not check_subject_match(gait.subject, subject, allow_mismatch=getattr(args, "allow_subject_mismatch", False),
+                                           what="--subject")
         if args.cmd == "check":
             from .gait_check import check_gait
 
             t0 = time.perf_counter()
             chk = check_gait(model, gait)
             if args.json:
-                print(json.dumps(chk.as_dict()))
+                print(json.dumps({**chk.as_dict(), "subject": subject.name, "subject_fingerprint": subject.fingerprint(),
+                                  "gait_subject": (gait.subject or {}).get("name", "default"), "subject_mismatch": mismatch,
+                                  "two_step": not gait.symmetric}))
             else:
                 print(f"gait file            {args.gait or default_gait_path()}")
+                print(f"subject              {subject.name} ({subject.fingerprint()})"
+                      + ("  MISMATCH TEST: the gait was designed for another subject" if mismatch else ""))
                 print(f"states               {chk.n_states}")
                 for k, (tp, ln, wd) in enumerate(zip(chk.step_periods_s, chk.step_lengths_m, chk.step_widths_m)):
                     side = "right" if k == 0 else "left"
@@ -88,29 +104,55 @@ def gait_main(argv=None) -> int:
 
 def _gait_design(model, args) -> int:
     from .gait import Gait, default_gait_path
-    from .gait_design import DesignSpec, design_gait
+    from .gait_design import DesignSpec, design_gait, design_two_step_gait
 
     if not (0.2 <= args.speed <= 1.5):
         return _fail(f"--speed {args.speed} m/s is outside the designable range [0.2, 1.5]")
+    if args.subject is not None and args.out is None:
+        return _fail("--subject needs --out GAIT.npz (the shipped gait file is today's subject's)")
     spec = DesignSpec(speed=args.speed)
-    res = design_gait(model, spec, max_iter=args.max_iter, optimize_cost=not args.no_cost, progress=print)
+    guess = Gait.load(args.guess).design if args.guess is not None else None
+    if model.is_symmetric:
+        print(f"subject {model.subject.name}: symmetric legs, mirror design (one step, its mirror image the other)")
+        res = design_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost, progress=print)
+        steps = [res.metrics]
+    else:
+        print(f"subject {model.subject.name}: the legs differ, two-step design (no mirror assumption)")
+        if guess is None:
+            guess = Gait.load().design  # start from the shipped symmetric gait
+        res = design_two_step_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost,
+                                   progress=print)
+        steps = res.metrics
     print(f"design: {res.status}: {res.message} ({res.wall_s:.0f} s)")
     if res.status != "converged":
         print("not writing a gait file: the design did not converge", file=sys.stderr)
         return 1
-    m = res.metrics
+    m = steps[0]
+    length = sum(s.step_length for s in steps) / len(steps)
+    duration = sum(s.period for s in steps) / len(steps)
     info = {
-        "speed_mps": m.speed,
-        "step_length_m": m.step_length,
+        "speed_mps": length / duration,
+        "step_length_m": length,
         "step_width_m": m.step_width,
-        "period_s": m.period,
-        "cmt": m.cmt,
+        "period_s": duration,
+        "cmt": sum(s.cmt * s.step_length for s in steps) / sum(s.step_length for s in steps),
         "design_residual": res.residual,
         "design_wall_s": res.wall_s,
         "design_iterations": res.iterations,
+        "design_cost_stage": not args.no_cost,
     }
+    if len(steps) == 2:
+        info["steps"] = [
+            {"stance": side, "period_s": s.period, "step_length_m": s.step_length, "step_width_m": s.step_width,
+             "cmt": s.cmt, "max_abs_torque_nm": s.max_abs_torque, "min_normal_force_n": s.min_normal_force}
+            for side, s in zip(("right", "left"), steps)
+        ]
+    out_path = Path(args.out or default_gait_path())
+    if len(steps) == 2:  # keep the solved unknowns even if building the gait file fails
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(out_path.with_suffix(".design.npy"), res.design.pack())
     gait = Gait.from_design(model, res.design, spec, info)
-    out = gait.save(args.out or default_gait_path())
+    out = gait.save(out_path)
     print(f"wrote {out}")
     return 0
 

@@ -1,7 +1,10 @@
 """The nominal periodic gait O as data: x*, u*(t), and functions of the phasing variable theta.
 
-A :class:`Gait` is built from a designed right-stance step (:mod:`biped_core.gait_design`); the left
-stance step is its mirror image. For each stance phase it provides, as quintic interpolating splines in
+A :class:`Gait` is built from a designed right-stance step (:mod:`biped_core.gait_design`) whose
+mirror image is the left stance step (symmetric model), or from two designed steps (an asymmetric
+model, e.g. a prosthesis lighter than the intact leg: :class:`~biped_core.gait_design.TwoStepDesign`).
+The gait records the subject it was designed for (:mod:`biped_core.subject`). For each stance phase it
+provides, as quintic interpolating splines in
 theta over the orbit's range extended by a margin on both sides (perturbed trajectories leave the
 nominal range slightly):
 
@@ -27,7 +30,7 @@ import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 
 from .errors import GaitFileError
-from .gait_design import DesignSpec, DesignVector, solve_step
+from .gait_design import DesignSpec, DesignVector, TwoStepDesign, solve_step
 from .kinematics import phase, thigh_angles
 from .layout import N_PSI, NQ, NU, NX, Stance, mirror_u, mirror_x
 from .model import BipedModel
@@ -127,6 +130,14 @@ class Gait:
         ``{Stance.RIGHT: PhaseFunctions, Stance.LEFT: PhaseFunctions}``.
     info : dict
         Design figures (speed, step length, CMT, ...), JSON-serializable.
+    design_left : DesignVector or None
+        The left stance step of a two-step (asymmetric) design, in absolute coordinates; None when the
+        left step is the mirror of ``design``.
+    t_samples_left : (N,) array or None
+        Sample times of the left step when its duration differs (two-step design), s.
+    subject : dict or None
+        :meth:`biped_core.subject.Subject.as_dict` of the subject the gait was designed for (None: a gait
+        file written before subjects existed, designed for the default subject).
     """
 
     design: DesignVector
@@ -138,6 +149,39 @@ class Gait:
     u_samples: np.ndarray
     phases: dict
     info: dict
+    design_left: DesignVector | None = None
+    t_samples_left: np.ndarray | None = None
+    subject: dict | None = None
+
+    @property
+    def symmetric(self) -> bool:
+        """True if the left step is the mirror image of the right one (the mirror design)."""
+        return self.design_left is None
+
+    def step_design(self, stance: Stance) -> DesignVector | None:
+        """The designed step of ``stance`` (None for the left step of a mirror-symmetric gait)."""
+        return self.design if stance is Stance.RIGHT else self.design_left
+
+    def step_times(self, k: int) -> np.ndarray:
+        """Sample times of step k (0 right stance, 1 left stance) from the step start, s."""
+        return self.t_samples if (k == 0 or self.t_samples_left is None) else self.t_samples_left
+
+    def start_state(self, stance: Stance) -> np.ndarray:
+        """The orbit's state at the start of the ``stance`` phase (18,)."""
+        return self.x_star.copy() if stance is Stance.RIGHT else self.x_samples[1][0].copy()
+
+    def step_solution(self, model: BipedModel, ws, stance: Stance, n_samples: int, h: float | None = None):
+        """Re-integrate the ``stance`` step of the orbit: (t (N,), x (N, 18), u (N, 6)).
+
+        The left step of a symmetric gait is the mirror image of the right one.
+        """
+        h = self.spec.h_final if h is None else h
+        dv = self.step_design(stance)
+        if dv is None:
+            st = solve_step(model, ws, self.design, h, n_samples=n_samples)
+            return st.t, mirror_x(st.x), mirror_u(st.u)
+        st = solve_step(model, ws, dv, h, n_samples=n_samples, stance=stance)
+        return st.t, st.x, st.u
 
     @property
     def period(self) -> float:
@@ -147,34 +191,52 @@ class Gait:
     # --- construction -------------------------------------------------------------------------------
 
     @classmethod
-    def from_design(cls, model: BipedModel, design: DesignVector, spec: DesignSpec, info: dict | None = None) -> "Gait":
-        """Build the gait (samples and theta functions) from a designed right-stance step."""
+    def from_design(cls, model: BipedModel, design: DesignVector | TwoStepDesign, spec: DesignSpec,
+                    info: dict | None = None) -> "Gait":
+        """Build the gait (samples and theta functions) from a designed right-stance step (mirrored for the
+        left stance) or from a :class:`~biped_core.gait_design.TwoStepDesign`; records ``model.subject``."""
         ws = model.create_workspace()
-        T = design.period
-        st = solve_step(model, ws, design, spec.h_final, t_span=(-EXTENSION * T, (1 + EXTENSION) * T), n_samples=N_NODES)
-        x_r, u_r, t_rel = st.x, st.u, st.t
-        dense = solve_step(model, ws, design, spec.h_final, n_samples=N_NODES)
-        phases = {}
+        two_step = isinstance(design, TwoStepDesign)
+        steps = {Stance.RIGHT: design.right if two_step else design, Stance.LEFT: design.left if two_step else None}
+        phases, dense_x, dense_u, dense_t, periods = {}, [], [], [], []
         for stance in (Stance.RIGHT, Stance.LEFT):
-            xs = x_r if stance is Stance.RIGHT else mirror_x(x_r)
-            us = u_r if stance is Stance.RIGHT else mirror_u(u_r)
+            dv = steps[stance]
+            if dv is None:  # mirror of the right step
+                xs, us = mirror_x(ext_x), mirror_u(ext_u)
+                dense_x.append(mirror_x(dense_x[0]))
+                dense_u.append(mirror_u(dense_u[0]))
+                dense_t.append(dense_t[0])
+            else:
+                T = dv.period
+                st = solve_step(model, ws, dv, spec.h_final, t_span=(-EXTENSION * T, (1 + EXTENSION) * T),
+                                n_samples=N_NODES, stance=stance)
+                ext_x, ext_u, t_rel = st.x, st.u, st.t
+                xs, us = ext_x, ext_u
+                dense = solve_step(model, ws, dv, spec.h_final, n_samples=N_NODES, stance=stance)
+                dense_x.append(dense.x)
+                dense_u.append(dense.u)
+                dense_t.append(dense.t)
+                T_step = T
+            periods.append(T_step)
             theta = np.array([phase(model, ws, x, stance)[0] for x in xs])
             if not np.all(np.diff(theta) > 0):
                 raise GaitFileError("theta is not strictly increasing along the (extended) stance phase")
             psi = np.array([thigh_angles(model, ws, x)[0] for x in xs])
-            phases[stance] = _phase_functions(stance, theta, xs, us, psi, t_rel, T)
-        x_samples = np.stack([dense.x, mirror_x(dense.x)])
-        u_samples = np.stack([dense.u, mirror_u(dense.u)])
+            phases[stance] = _phase_functions(stance, theta, xs, us, psi, t_rel, T_step)
+        subject = model.subject.as_dict() if getattr(model, "subject", None) is not None else None
         return cls(
-            design=design,
+            design=steps[Stance.RIGHT],
             spec=spec,
-            x_star=dense.x[0].copy(),
-            periods=np.array([T, T]),
-            t_samples=dense.t,
-            x_samples=x_samples,
-            u_samples=u_samples,
+            x_star=dense_x[0][0].copy(),
+            periods=np.array(periods),
+            t_samples=dense_t[0],
+            x_samples=np.stack(dense_x),
+            u_samples=np.stack(dense_u),
             phases=phases,
             info=dict(info or {}),
+            design_left=steps[Stance.LEFT],
+            t_samples_left=dense_t[1] if two_step else None,
+            subject=subject,
         )
 
     # --- storage ------------------------------------------------------------------------------------
@@ -187,6 +249,8 @@ class Gait:
             "spec": asdict(self.spec),
             "info": self.info,
             "degree": int(self.design.coeffs.shape[0] - 1),
+            "subject": self.subject,
+            "two_step": not self.symmetric,
         }
         arrays = {
             "header_json": np.array(json.dumps(header)),
@@ -199,6 +263,11 @@ class Gait:
             "x_samples": self.x_samples,
             "u_samples": self.u_samples,
         }
+        if not self.symmetric:
+            arrays["design_left_coeffs"] = self.design_left.coeffs
+            arrays["design_left_torso0"] = self.design_left.torso0
+            arrays["design_left_period"] = np.array(self.design_left.period)
+            arrays["t_samples_left"] = self.t_samples_left
         for stance in (Stance.RIGHT, Stance.LEFT):
             pf = self.phases[stance]
             key = stance.name.lower()
@@ -261,6 +330,15 @@ class Gait:
             raise GaitFileError(f"{path}: the design spec in the header is invalid ({exc})") from None
         t_samples = arr("t_samples", (None,))
         n = t_samples.size
+        design_left, t_left = None, None
+        if header.get("two_step", False):
+            design_left = DesignVector(
+                arr("design_left_coeffs", (degree + 1, 6)), arr("design_left_torso0", (6,)), float(arr("design_left_period", ()))
+            )
+            t_left = arr("t_samples_left", (n,))
+        subject = header.get("subject")
+        if subject is not None and not (isinstance(subject, dict) and "fingerprint" in subject):
+            raise GaitFileError(f"{path}: the header's subject entry is malformed (no fingerprint); regenerate the gait")
         phases = {}
         for stance in (Stance.RIGHT, Stance.LEFT):
             key = stance.name.lower()
@@ -288,4 +366,7 @@ class Gait:
             u_samples=arr("u_samples", (2, n, NU)),
             phases=phases,
             info=dict(header.get("info", {})),
+            design_left=design_left,
+            t_samples_left=t_left,
+            subject=subject,
         )

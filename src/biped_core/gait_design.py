@@ -1,23 +1,29 @@
-"""Design of the nominal period-one gait (paper Assumption 1) by single shooting on the zero dynamics.
+"""Design of the nominal gait (paper Assumption 1) by single shooting on the zero dynamics.
 
 Method (in the spirit of the paper's ref. [8], with time instead of theta as the curve parameter):
 
-* During a right stance step of duration T the six actuated joints follow Bézier polynomials
+* During a stance step of duration T the six actuated joints follow Bézier polynomials
   ``q_a(t) = b(t / T)`` of degree M, enforced exactly by a centralized computed-torque law; what remains
   is the 6-state zero dynamics of the unactuated torso angles,
   ``M_uu ddq_u = -(M_ua ddq_a + h_u)``, integrated from the unknown initial torso state. The resulting
   torques ``u = M_au ddq_u + M_aa ddq_a + h_a`` make (x*(t), u*(t)) an exact solution of the full
   18-state open-loop model.
-* The left stance step is the mirror image of the right one, so the period-two orbit is a fixed point of
-  ``x(0) = Mirror(Delta(x(T)))`` (18 residuals). The joint positions are periodic by construction
-  (``b_0 = Mirror(b_M)``); the torso angles and all velocities are residuals.
-* Further equality residuals: the swing foot reaches the ground exactly at T, the average speed
-  (step length / T), and targets that make a sensible human-like gait: step width and mid-step
-  clearance (without explicit targets a prototype found a 4 mm shuffle).
-* ``scipy.optimize.least_squares`` (trust-region reflective) solves the under-determined system
-  (37 unknowns, 17 residuals) from a kinematic guess; an optional second stage (SLSQP) lowers the cost
-  of mechanical transport keeping the equalities and the feasibility inequalities; a final Newton-type
-  polish with a finer integrator drives the equality residuals to round-off.
+* Symmetric model (:func:`design_gait`): the left stance step is the mirror image of the right one, so the
+  period-two orbit is a fixed point of ``x(0) = Mirror(Delta(x(T)))``. The joint positions are periodic
+  by construction (``b_0 = Mirror(b_M)``); the torso angles and all nine rates are residuals (12). Five
+  more equality residuals: the swing foot reaches the ground exactly at T, the average speed (step
+  length / T), the step length, the step width and the mid-step clearance (without explicit targets a
+  prototype found a 4 mm shuffle) -- 17 residuals for 37 unknowns.
+* Asymmetric model (:func:`design_two_step_gait`, e.g. a prosthesis lighter than the intact leg): no
+  mirror. Two steps, each with its own Bézier curves, initial torso state and duration, joined by the
+  impact maps (multiple shooting: ``x_L(0) = Delta_R(x_R(T_R))`` and ``x_R(0) = Delta_L(x_L(T_L))`` on
+  the torso angles and all rates, 24 residuals; joint positions continuous by construction); per step
+  the touchdown, width and clearance residuals (6), and for the stride the average speed and the stride
+  length (2): 32 residuals for 74 unknowns. Step lengths and durations may differ between the sides.
+* Stage 1 (optional, ``scipy.optimize.minimize`` with SLSQP) lowers the cost of mechanical transport
+  subject to the equalities and the feasibility inequalities of :class:`DesignProblem`; stage 2, a
+  minimum-norm Gauss-Newton iteration with backtracking and the finer integrator step, drives the
+  equality residuals to round-off.
 
 The integrator is DOP853 with a *fixed* step (tolerances out of play), so the residuals are smooth
 functions of the unknowns and finite-difference gradients are clean.
@@ -31,19 +37,24 @@ from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import least_squares
 
 from .bezier import power_basis
 from .dynamics import contact_force, reduced_dynamics
 from .impact import impact
-from .kinematics import frame_positions, phase, step_vector, swing_foot_velocity, swing_height
-from .layout import ACTUATED_IDX, NQ, NX, TORSO_IDX, Stance, mirror_q, mirror_u, mirror_x
+from .kinematics import phase, step_vector, swing_foot_velocity, swing_height
+from .layout import ACTUATED_IDX, NQ, NX, TORSO_IDX, Stance, mirror_q, mirror_x
 from .model import GRAVITY, BipedModel, Workspace
 
 U_IDX = list(TORSO_IDX)  # unactuated coordinates (torso yaw, roll, pitch)
 A_IDX = list(ACTUATED_IDX)
+_U_RATE = [NQ + i for i in U_IDX]
+_A_RATE = [NQ + i for i in A_IDX]
 _PERIODIC_ROWS = U_IDX + list(range(NQ, NX))  # torso angles and all 9 rates
+#: Equality residuals of the symmetric design (12 periodicity + touchdown, speed, length, width, clearance).
 N_EQ = len(_PERIODIC_ROWS) + 5
+#: Equality residuals of the two-step design (2 x 12 periodicity, 2 x 3 per-step targets, speed, stride).
+N_EQ_TWO_STEP = 2 * len(_PERIODIC_ROWS) + 2 * 3 + 2
+_KNEE_IDX = [A_IDX[2], A_IDX[5]]  # right and left knee (layout order: hip roll, hip pitch, knee per leg)
 
 
 def mirror_actuated(qa: np.ndarray) -> np.ndarray:
@@ -51,6 +62,15 @@ def mirror_actuated(qa: np.ndarray) -> np.ndarray:
     q = np.zeros(NQ)
     q[A_IDX] = qa
     return mirror_q(q)[A_IDX]
+
+
+def mirror_torso(torso: np.ndarray) -> np.ndarray:
+    """Mirror of a torso state (yaw, roll, pitch, their rates): (6,) -> (6,)."""
+    x = np.zeros(NX)
+    x[U_IDX] = torso[:3]
+    x[[NQ + i for i in U_IDX]] = torso[3:]
+    m = mirror_x(x)
+    return np.concatenate([m[U_IDX], m[[NQ + i for i in U_IDX]]])
 
 
 @dataclass(frozen=True)
@@ -193,10 +213,10 @@ class StepSolution:
 
 
 class ZeroDynamics:
-    """Right-stance zero dynamics for given Bézier joint curves (computed-torque exact tracking)."""
+    """Zero dynamics of one stance phase for given Bézier joint curves (computed-torque exact tracking)."""
 
-    def __init__(self, model: BipedModel, ws: Workspace, dv: DesignVector):
-        self.model, self.ws, self.dv = model, ws, dv
+    def __init__(self, model: BipedModel, ws: Workspace, dv: DesignVector, stance: Stance = Stance.RIGHT):
+        self.model, self.ws, self.dv, self.stance = model, ws, dv, stance
         T = dv.period
         P = power_basis(dv.coeffs)  # q_a(t) = sum_j P[j] (t/T)^j
         m = P.shape[0] - 1
@@ -212,10 +232,10 @@ class ZeroDynamics:
 
     def _assemble(self, zu, qa, dqa):
         x = np.empty(NX)
-        x[0:3] = zu[:3]
-        x[3:9] = qa
-        x[9:12] = zu[3:6]
-        x[12:18] = dqa
+        x[U_IDX] = zu[:3]
+        x[A_IDX] = qa
+        x[_U_RATE] = zu[3:6]
+        x[_A_RATE] = dqa
         return x
 
     def full_state(self, t: float, zu: np.ndarray) -> np.ndarray:
@@ -225,10 +245,12 @@ class ZeroDynamics:
     def accel_and_torque(self, t: float, zu: np.ndarray):
         qa, dqa, ddqa = self.actuated(t)
         x = self._assemble(zu, qa, dqa)
-        M, h = reduced_dynamics(self.model, self.ws, x[:NQ], x[NQ:], Stance.RIGHT)
-        # The torso angles are coordinates 0..2 and the actuated joints 3..8 (layout).
-        ddqu = np.linalg.solve(M[:3, :3], -(M[:3, 3:] @ ddqa + h[:3]))
-        u = M[3:, :3] @ ddqu + M[3:, 3:] @ ddqa + h[3:]
+        M, h = reduced_dynamics(self.model, self.ws, x[:NQ], x[NQ:], self.stance)
+        # Partition M ddq + h = (0, u) into unactuated (torso) rows and actuated rows.
+        M_uu, M_ua = M[np.ix_(U_IDX, U_IDX)], M[np.ix_(U_IDX, A_IDX)]
+        M_au, M_aa = M[np.ix_(A_IDX, U_IDX)], M[np.ix_(A_IDX, A_IDX)]
+        ddqu = np.linalg.solve(M_uu, -(M_ua @ ddqa + h[U_IDX]))
+        u = M_au @ ddqu + M_aa @ ddqa + h[A_IDX]
         return x, ddqu, u
 
     def rhs(self, t: float, z: np.ndarray) -> np.ndarray:
@@ -246,12 +268,14 @@ def solve_step(
     *,
     t_span: tuple[float, float] | None = None,
     n_samples: int = 0,
+    stance: Stance = Stance.RIGHT,
 ) -> StepSolution:
     """Integrate the zero dynamics with fixed-step DOP853 over [0, T] (or ``t_span``, which may extend it).
 
     Backward extension (t_lo < 0) integrates from t = 0 backwards, so the step start is always the same.
+    ``stance`` is the stance leg of the step (``dv`` is in absolute coordinates either way).
     """
-    zd = ZeroDynamics(model, ws, dv)
+    zd = ZeroDynamics(model, ws, dv, stance)
     T = dv.period
     t_lo, t_hi = t_span if t_span is not None else (0.0, T)
     z0 = np.concatenate([dv.torso0, [0.0, 0.0]])
@@ -283,36 +307,135 @@ def periodicity_map(model: BipedModel, ws: Workspace, x_minus: np.ndarray) -> np
     return mirror_x(impact(model, ws, x_minus, Stance.RIGHT).x_plus)
 
 
+def _task_residuals(model: BipedModel, ws: Workspace, dv: DesignVector, st: StepSolution, spec: DesignSpec,
+                    stance: Stance):
+    """Per-step equality targets: touchdown exactly at T, step width, mid-step clearance (scaled), and
+    the step vector (3,) at impact (for the speed and length targets)."""
+    xm = st.x_minus
+    sv = step_vector(model, ws, xm[:NQ], stance)
+    zm = st.sol[0].sol(0.5 * dv.period)
+    x_mid = ZeroDynamics(model, ws, dv, stance).full_state(0.5 * dv.period, zm[:6])
+    clearance = swing_height(model, ws, x_mid[:NQ], stance)
+    touchdown = 10.0 * swing_height(model, ws, xm[:NQ], stance)
+    return touchdown, 10.0 * (abs(sv[1]) - spec.step_width), 10.0 * (clearance - spec.clearance), sv
+
+
 def equality_residuals(
     model: BipedModel, ws: Workspace, z: np.ndarray, spec: DesignSpec, h: float, step: StepSolution | None = None
 ) -> np.ndarray:
-    """Residuals that vanish on the designed gait (see module docstring), suitably scaled.
+    """The N_EQ = 17 residuals of the symmetric design (see module docstring), suitably scaled.
 
     ``step`` may pass an already integrated step of the same ``z`` and ``h``.
     """
     dv = DesignVector.unpack(z, spec.degree)
     st = step if step is not None else solve_step(model, ws, dv, h)
-    xm = st.x_minus
     x0 = ZeroDynamics(model, ws, dv).full_state(0.0, dv.torso0)
     # The actuated joint positions are periodic by construction (b_0 = Mirror(b_M)); their residual
     # rows are identically zero and would make the constraint Jacobian rank deficient, so they are left out.
-    per = (x0 - periodicity_map(model, ws, xm))[_PERIODIC_ROWS]
-    sv = step_vector(model, ws, xm[:NQ], Stance.RIGHT)
-    mid = ZeroDynamics(model, ws, dv)
-    zm = st.sol[0].sol(0.5 * dv.period)
-    x_mid = mid.full_state(0.5 * dv.period, zm[:6])
-    clearance = swing_height(model, ws, x_mid[:NQ], Stance.RIGHT)
+    per = (x0 - periodicity_map(model, ws, st.x_minus))[_PERIODIC_ROWS]
+    touchdown, width, clearance, sv = _task_residuals(model, ws, dv, st, spec, Stance.RIGHT)
     return np.concatenate(
-        [
-            per,
-            [10.0 * swing_height(model, ws, xm[:NQ], Stance.RIGHT)],
-            [sv[0] / dv.period - spec.speed],
-            [10.0 * (sv[0] - spec.step_length)],
-            [10.0 * (abs(sv[1]) - spec.step_width)],
-            [10.0 * (clearance - spec.clearance)],
-        ]
+        [per, [touchdown], [sv[0] / dv.period - spec.speed], [10.0 * (sv[0] - spec.step_length)], [width], [clearance]]
     )
 
+
+@dataclass(frozen=True)
+class TwoStepDesign:
+    """The unknowns of the two-step (asymmetric) design: one :class:`DesignVector` per stance step.
+
+    Both are in absolute coordinates (the left step's curves are the left stance's actual joint angles,
+    not mirrored). Joint positions are continuous through each impact, so ``left.coeffs[0] ==
+    right.coeffs[-1]`` and ``right.coeffs[0] == left.coeffs[-1]`` (enforced by :meth:`unpack`).
+
+    Attributes
+    ----------
+    right, left : DesignVector
+    """
+
+    right: DesignVector
+    left: DesignVector
+
+    def pack(self) -> np.ndarray:
+        """(2 (6 M + 7),) vector: right curves b_1..b_M, torso0, T, then the same for the left step."""
+        r, l = self.right, self.left
+        return np.concatenate([r.coeffs[1:].ravel(), r.torso0, [r.period], l.coeffs[1:].ravel(), l.torso0, [l.period]])
+
+    @staticmethod
+    def unpack(z: np.ndarray, degree: int) -> "TwoStepDesign":
+        z = np.asarray(z, dtype=float)
+        n_c = degree * 6
+        n = n_c + 7
+        if z.shape != (2 * n,):
+            raise ValueError(f"a two-step design vector of degree {degree} has {2 * n} entries, got {z.shape}")
+        rest_r, rest_l = z[:n_c].reshape(degree, 6), z[n : n + n_c].reshape(degree, 6)
+        right = DesignVector(np.vstack([rest_l[-1], rest_r]), z[n_c : n_c + 6].copy(), float(z[n_c + 6]))
+        left = DesignVector(np.vstack([rest_r[-1], rest_l]), z[n + n_c : n + n_c + 6].copy(), float(z[n + n_c + 6]))
+        return TwoStepDesign(right, left)
+
+    @staticmethod
+    def from_symmetric(dv: DesignVector) -> "TwoStepDesign":
+        """The two-step form of a mirror-symmetric design (the left step is the mirror of ``dv``)."""
+        left = DesignVector(np.array([mirror_actuated(b) for b in dv.coeffs]), mirror_torso(dv.torso0), dv.period)
+        return TwoStepDesign(dv, left)
+
+    def step(self, stance: Stance) -> DesignVector:
+        return self.right if stance is Stance.RIGHT else self.left
+
+
+class StepCache:
+    """Least-recently-used store of integrated steps keyed by (stance, h, design bytes).
+
+    A finite-difference column of the two-step residual perturbs one step's unknowns; the other step is
+    then found here instead of being integrated again, which halves the cost of a Jacobian.
+    """
+
+    def __init__(self, size: int = 6):
+        from collections import OrderedDict
+
+        self.size, self._d = size, OrderedDict()
+
+    def get(self, model, ws, dv: DesignVector, h: float, stance: Stance) -> StepSolution:
+        key = (stance, h, dv.coeffs.tobytes(), dv.torso0.tobytes(), dv.period)
+        if key in self._d:
+            self._d.move_to_end(key)
+            return self._d[key]
+        st = solve_step(model, ws, dv, h, stance=stance)
+        self._d[key] = st
+        if len(self._d) > self.size:
+            self._d.popitem(last=False)
+        return st
+
+
+def two_step_residuals(
+    model: BipedModel, ws: Workspace, z: np.ndarray, spec: DesignSpec, h: float, steps: tuple | None = None,
+    cache: StepCache | None = None,
+) -> np.ndarray:
+    """The N_EQ_TWO_STEP = 32 residuals of the two-step design (module docstring), scaled as the
+    symmetric ones. ``steps`` may pass the already integrated (right, left) steps of ``z``; ``cache``
+    reuses integrated steps across calls."""
+    td = TwoStepDesign.unpack(z, spec.degree)
+    if steps is None:
+        if cache is not None:
+            steps = tuple(cache.get(model, ws, td.step(s), h, s) for s in (Stance.RIGHT, Stance.LEFT))
+        else:
+            steps = tuple(solve_step(model, ws, td.step(s), h, stance=s) for s in (Stance.RIGHT, Stance.LEFT))
+    out, svs = [], []
+    for stance, other, st in ((Stance.RIGHT, Stance.LEFT, steps[0]), (Stance.LEFT, Stance.RIGHT, steps[1])):
+        x0_next = ZeroDynamics(model, ws, td.step(other), other).full_state(0.0, td.step(other).torso0)
+        out.append((x0_next - impact(model, ws, st.x_minus, stance).x_plus)[_PERIODIC_ROWS])
+    for stance, st in ((Stance.RIGHT, steps[0]), (Stance.LEFT, steps[1])):
+        touchdown, width, clearance, sv = _task_residuals(model, ws, td.step(stance), st, spec, stance)
+        out.append([touchdown, width, clearance])
+        svs.append(sv[0])
+    stride = svs[0] + svs[1]
+    duration = td.right.period + td.left.period
+    out.append([stride / duration - spec.speed, 10.0 * (stride - 2.0 * spec.step_length)])
+    return np.concatenate(out)
+
+
+#: Residual at which the coarse polish stage hands over to the fine integrator step: the two steps'
+#: discretizations differ by ~1e-7 in the residual, so polishing the coarse one further is wasted.
+COARSE_TOL = 1e-7
 
 #: Accepted violation of a (scaled) feasibility margin after the equality polish: 1e-4 is 0.01 N of
 #: normal force, 0.01 mm of clearance, 1e-5 rad of knee angle -- far below any physical meaning.
@@ -334,6 +457,8 @@ class DesignProblem:
     foot landing at ``spec.min_touchdown_speed`` or faster.
     """
 
+    n_eq = N_EQ
+
     def __init__(self, model: BipedModel, spec: DesignSpec, h: float, n_grid: int = 41):
         self.model, self.spec, self.h, self.n_grid = model, spec, h, n_grid
         self.ws = model.create_workspace()
@@ -350,43 +475,75 @@ class DesignProblem:
             dv = DesignVector.unpack(z, spec.degree)
             st = solve_step(model, ws, dv, self.h, n_samples=self.n_grid)
             eq = equality_residuals(model, ws, z, spec, self.h, step=st)
-            T = dv.period
-            fz, cone, knees, sw, dth = [], [], [], [], []
-            for t, x, u in zip(st.t, st.x, st.u):
-                f, _ = contact_force(model, ws, x, u, Stance.RIGHT)
-                fz.append((f[2] - spec.min_normal_force) / 100.0)
-                cone.append(((spec.max_friction * f[2]) ** 2 - f[0] ** 2 - f[1] ** 2) / 1e4)
-                knees.append(x[[5, 8]] - spec.min_knee)
-                if 0.0 < t < T:
-                    sw.append(10.0 * (swing_height(model, ws, x[:NQ], Stance.RIGHT) - clearance_profile(spec, t / T)))
-                dth.append(phase(model, ws, x, Stance.RIGHT)[1])
-            imp = impact(model, ws, st.x_minus, Stance.RIGHT)
-            v_foot = swing_foot_velocity(model, ws, st.x_minus, Stance.RIGHT)
-            v_td = v_foot[2]
-            torque = (spec.torque_limit - np.abs(st.u).ravel()) / spec.torque_limit
-            ineq = np.concatenate(
-                [
-                    fz,
-                    cone,
-                    np.ravel(knees),
-                    sw,
-                    dth,
-                    torque,
-                    [
-                        imp.old_foot_velocity[2] - spec.min_liftoff_speed,
-                        imp.impulse[2] / 10.0,
-                        10.0 * (-v_td - spec.min_touchdown_speed),
-                        spec.max_touchdown_forward_speed - v_foot[0],
-                        spec.max_touchdown_forward_speed + v_foot[0],
-                    ],
-                ]
-            )
-            sv = step_vector(model, ws, st.x_minus[:NQ], Stance.RIGHT)
+            ineq, sv = _step_inequalities(model, ws, spec, dv, st, Stance.RIGHT)
             # smoothed positive work per unit weight and distance (cost of mechanical transport)
             cost = st.energy_abs / (model.total_mass * GRAVITY * max(sv[0], 1e-3))
-            val = {"eq": eq, "ineq": np.asarray(ineq, dtype=float), "cost": float(cost), "ok": True}
+            val = {"eq": eq, "ineq": ineq, "cost": float(cost), "ok": True}
         except (RuntimeError, np.linalg.LinAlgError, ValueError):
-            val = {"eq": np.full(N_EQ, 1e3), "ineq": np.full(1, -1e3), "cost": 1e3, "ok": False}
+            val = {"eq": np.full(self.n_eq, 1e3), "ineq": np.full(1, -1e3), "cost": 1e3, "ok": False}
+        self._key, self._val = key, val
+        return val
+
+
+def _step_inequalities(model: BipedModel, ws: Workspace, spec: DesignSpec, dv: DesignVector, st: StepSolution,
+                       stance: Stance):
+    """Feasibility margins (>= 0 when satisfied) of one integrated stance step, and its step vector."""
+    T = dv.period
+    fz, cone, knees, sw, dth = [], [], [], [], []
+    for t, x, u in zip(st.t, st.x, st.u):
+        f, _ = contact_force(model, ws, x, u, stance)
+        fz.append((f[2] - spec.min_normal_force) / 100.0)
+        cone.append(((spec.max_friction * f[2]) ** 2 - f[0] ** 2 - f[1] ** 2) / 1e4)
+        knees.append(x[_KNEE_IDX] - spec.min_knee)
+        if 0.0 < t < T:
+            sw.append(10.0 * (swing_height(model, ws, x[:NQ], stance) - clearance_profile(spec, t / T)))
+        dth.append(phase(model, ws, x, stance)[1])
+    imp = impact(model, ws, st.x_minus, stance)
+    v_foot = swing_foot_velocity(model, ws, st.x_minus, stance)
+    torque = (spec.torque_limit - np.abs(st.u).ravel()) / spec.torque_limit
+    ineq = np.concatenate(
+        [
+            fz,
+            cone,
+            np.ravel(knees),
+            sw,
+            dth,
+            torque,
+            [
+                imp.old_foot_velocity[2] - spec.min_liftoff_speed,
+                imp.impulse[2] / 10.0,
+                10.0 * (-v_foot[2] - spec.min_touchdown_speed),
+                spec.max_touchdown_forward_speed - v_foot[0],
+                spec.max_touchdown_forward_speed + v_foot[0],
+            ],
+        ]
+    )
+    return np.asarray(ineq, dtype=float), step_vector(model, ws, st.x_minus[:NQ], stance)
+
+
+class TwoStepProblem(DesignProblem):
+    """:class:`DesignProblem` of the two-step design: both steps' margins, the stride's CMT."""
+
+    n_eq = N_EQ_TWO_STEP
+
+    def evaluate(self, z: np.ndarray) -> dict:
+        z = np.asarray(z, dtype=float)
+        key = z.tobytes()
+        if key == self._key:
+            return self._val
+        model, ws, spec = self.model, self.ws, self.spec
+        try:
+            td = TwoStepDesign.unpack(z, spec.degree)
+            steps = tuple(
+                solve_step(model, ws, td.step(s), self.h, n_samples=self.n_grid, stance=s) for s in (Stance.RIGHT, Stance.LEFT)
+            )
+            eq = two_step_residuals(model, ws, z, spec, self.h, steps=steps)
+            parts = [_step_inequalities(model, ws, spec, td.step(s), st, s) for s, st in zip((Stance.RIGHT, Stance.LEFT), steps)]
+            stride = parts[0][1][0] + parts[1][1][0]
+            cost = (steps[0].energy_abs + steps[1].energy_abs) / (model.total_mass * GRAVITY * max(stride, 2e-3))
+            val = {"eq": eq, "ineq": np.concatenate([parts[0][0], parts[1][0]]), "cost": float(cost), "ok": True}
+        except (RuntimeError, np.linalg.LinAlgError, ValueError):
+            val = {"eq": np.full(self.n_eq, 1e3), "ineq": np.full(1, -1e3), "cost": 1e3, "ok": False}
         self._key, self._val = key, val
         return val
 
@@ -411,20 +568,21 @@ class GaitMetrics:
     impulse_normal: float
 
 
-def step_metrics(model: BipedModel, ws: Workspace, dv: DesignVector, h: float, n: int = 400) -> GaitMetrics:
-    """Evaluate feasibility of the designed step on a dense grid."""
-    st = solve_step(model, ws, dv, h, n_samples=n)
+def step_metrics(model: BipedModel, ws: Workspace, dv: DesignVector, h: float, n: int = 400,
+                 stance: Stance = Stance.RIGHT) -> GaitMetrics:
+    """Evaluate feasibility of the designed step (of stance leg ``stance``) on a dense grid."""
+    st = solve_step(model, ws, dv, h, n_samples=n, stance=stance)
     fn, fr, th = [], [], []
     for x, u in zip(st.x, st.u):
-        f, ratio = contact_force(model, ws, x, u, Stance.RIGHT)
+        f, ratio = contact_force(model, ws, x, u, stance)
         fn.append(f[2])
         fr.append(ratio)
-        th.append(phase(model, ws, x, Stance.RIGHT)[1])
-    sw = np.array([swing_height(model, ws, x[:NQ], Stance.RIGHT) for x in st.x])
+        th.append(phase(model, ws, x, stance)[1])
+    sw = np.array([swing_height(model, ws, x[:NQ], stance) for x in st.x])
     t = st.t
     after = (t > 0.1 * dv.period) & (t < 0.98 * dv.period)
-    sv = step_vector(model, ws, st.x_minus[:NQ], Stance.RIGHT)
-    imp = impact(model, ws, st.x_minus, Stance.RIGHT)
+    sv = step_vector(model, ws, st.x_minus[:NQ], stance)
+    imp = impact(model, ws, st.x_minus, stance)
     # Positive mechanical work over the step, both legs (exact |.|, trapezoid on the dense grid).
     power = np.abs(st.u * st.x[:, NQ:][:, A_IDX]).sum(axis=1)
     work = float(np.trapezoid(power, t))
@@ -436,10 +594,10 @@ def step_metrics(model: BipedModel, ws: Workspace, dv: DesignVector, h: float, n
         min_normal_force=float(np.min(fn)),
         max_friction_ratio=float(np.max(fr)),
         max_abs_torque=float(np.abs(st.u).max()),
-        min_knee=float(st.x[:, [5, 8]].min()),
+        min_knee=float(st.x[:, _KNEE_IDX].min()),
         min_swing_height_after_liftoff=float(sw[after].min()),
         liftoff_speed=float(imp.old_foot_velocity[2]),
-        touchdown_speed=float(-swing_foot_velocity(model, ws, st.x_minus, Stance.RIGHT)[2]),
+        touchdown_speed=float(-swing_foot_velocity(model, ws, st.x_minus, stance)[2]),
         theta_monotonic=bool(np.all(np.array(th) > 0)),
         cmt=work / (model.total_mass * GRAVITY * float(sv[0])),
         impulse_normal=float(imp.impulse[2]),
@@ -454,14 +612,16 @@ class DesignResult:
     ----------
     status : str
         ``"converged"`` (equality residual below ``tol``) or ``"not_converged"``.
-    design : DesignVector
+    design : DesignVector or TwoStepDesign
+        The right-stance step (symmetric design) or both steps (:func:`design_two_step_gait`).
     residual : float
         max |equality residual| at the final integrator step ``spec.h_final``.
     iterations : int
         Residual evaluations of the least-squares stage.
     history : list of float
         Residual norm after each progress report.
-    metrics : GaitMetrics
+    metrics : GaitMetrics or list of GaitMetrics
+        One per designed step (a list [right, left] for the two-step design).
     wall_s : float
     message : str
     """
@@ -491,10 +651,10 @@ def _fd_jacobian(fun, z, step):
 _WORKER = {}
 
 
-def _worker_init(params, spec, h):
+def _worker_init(params, spec, h, problem_cls):
     from .model import build_model
 
-    _WORKER["prob"] = DesignProblem(build_model(params), spec, h)
+    _WORKER["prob"] = problem_cls(build_model(params), spec, h)
 
 
 def _worker_eval(z):
@@ -505,13 +665,13 @@ def _worker_eval(z):
 class _ParallelStack:
     """Evaluates the stacked (cost, eq, ineq) vector at many points on a process pool."""
 
-    def __init__(self, model: BipedModel, spec: DesignSpec, h: float, workers: int):
+    def __init__(self, model: BipedModel, spec: DesignSpec, h: float, workers: int, problem_cls=DesignProblem):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         self.pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("fork"), initializer=_worker_init,
-            initargs=(model.params, spec, h),
+            initargs=(model.params, spec, h, problem_cls),
         )
 
     def jacobian(self, f0: np.ndarray, z: np.ndarray, step: float) -> np.ndarray:
@@ -529,6 +689,54 @@ class _ParallelStack:
         self.pool.shutdown(cancel_futures=True)
 
 
+def _residual_worker_init(params, spec):
+    from .model import build_model
+
+    _WORKER["model"] = model = build_model(params)
+    _WORKER["ws"], _WORKER["cache"], _WORKER["spec"] = model.create_workspace(), StepCache(), spec
+
+
+def _residual_worker_eval(args):
+    z, h = args
+    w = _WORKER
+    try:
+        r = two_step_residuals(w["model"], w["ws"], z, w["spec"], h, cache=w["cache"])
+    except (RuntimeError, np.linalg.LinAlgError, ValueError):
+        return np.full(N_EQ_TWO_STEP, 1e3)
+    return r if np.all(np.isfinite(r)) else np.full(N_EQ_TWO_STEP, 1e3)
+
+
+class _ParallelTwoStepJacobian:
+    """Forward-difference Jacobian of :func:`two_step_residuals` on a process pool.
+
+    Columns go to the workers in contiguous chunks, so each worker's :class:`StepCache` integrates the
+    unperturbed other step once and reuses it for every column of the chunk.
+    """
+
+    def __init__(self, model: BipedModel, spec: DesignSpec, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.workers = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"),
+                                        initializer=_residual_worker_init, initargs=(model.params, spec))
+
+    def __call__(self, fun, z: np.ndarray, step: float, h: float) -> np.ndarray:
+        f0 = fun(z)
+        pts, dzs = [], []
+        for i in range(z.size):
+            dz = step * max(1.0, abs(z[i]))
+            w = z.copy()
+            w[i] += dz
+            pts.append((w, h))
+            dzs.append(dz)
+        cols = list(self.pool.map(_residual_worker_eval, pts, chunksize=max(1, -(-len(pts) // self.workers))))
+        return np.column_stack([(c - f0) / d for c, d in zip(cols, dzs)])
+
+    def close(self):
+        self.pool.shutdown(cancel_futures=True)
+
+
 def design_gait(
     model: BipedModel,
     spec: DesignSpec | None = None,
@@ -540,12 +748,12 @@ def design_gait(
     workers: int = 2,
     progress: Callable[[str], None] | None = print,
 ) -> DesignResult:
-    """Find a period-one walking gait satisfying ``spec``.
+    """Find a mirror-symmetric period-two walking gait satisfying ``spec`` (the model must be symmetric).
 
     Stage 1 (SLSQP): minimize the cost of mechanical transport subject to the equality residuals and
     the feasibility inequalities of :class:`DesignProblem` (skipped with ``optimize_cost=False``).
-    Stage 2 (trust-region least squares on the equalities alone, with the finer integrator step): drive
-    the periodicity residual to round-off from the stage-1 point.
+    Stage 2 (minimum-norm Gauss-Newton with backtracking on the equalities alone, with the finer
+    integrator step): drive the periodicity residual to round-off from the stage-1 point.
 
     Parameters
     ----------
@@ -554,7 +762,7 @@ def design_gait(
     guess : DesignVector, optional
         Starting point (default :func:`initial_guess`).
     max_iter : int
-        Iteration budget of each stage (SLSQP iterations; least-squares Jacobian evaluations).
+        Iteration budget of each stage (SLSQP iterations; Gauss-Newton iterations).
     tol : float
         Target max |equality residual|.
     workers : int
@@ -567,22 +775,100 @@ def design_gait(
     DesignResult
         ``status`` is ``"converged"`` only if the final equality residual is below ``tol`` and every
         feasibility inequality holds; the message says which failed otherwise.
+
+    Raises
+    ------
+    ValueError
+        If the model is not left-right symmetric (use :func:`design_two_step_gait`).
+    """
+    if not model.is_symmetric:
+        raise ValueError("the model's legs differ (a prosthesis that is not the intact leg): the mirror design "
+                         "does not apply; use design_two_step_gait (biped-gait design --subject FILE does)")
+    spec = spec or DesignSpec()
+    dv0 = guess or initial_guess(spec, model)
+    z, res = _optimize(model, spec, dv0.pack(), DesignProblem, equality_residuals, max_iter, tol, optimize_cost,
+                       workers, progress)
+    dv = DesignVector.unpack(z, spec.degree)
+    metrics = step_metrics(model, model.create_workspace(), dv, spec.h_final)
+    return DesignResult(res["status"], dv, res["residual"], res["n_eval"], res["history"], metrics, res["wall_s"], res["message"])
+
+
+def design_two_step_gait(
+    model: BipedModel,
+    spec: DesignSpec | None = None,
+    *,
+    guess: TwoStepDesign | DesignVector | None = None,
+    max_iter: int = 60,
+    tol: float = 1e-11,
+    optimize_cost: bool = True,
+    workers: int = 2,
+    progress: Callable[[str], None] | None = print,
+) -> DesignResult:
+    """Find a two-step periodic gait whose right and left steps may differ (no mirror assumption).
+
+    The same two stages as :func:`design_gait` on the two-step unknowns and residuals
+    (:class:`TwoStepDesign`, :func:`two_step_residuals`, :class:`TwoStepProblem`). On a symmetric model
+    the mirror gait is a solution of these equations too (tested), so both designs agree there.
+
+    Parameters
+    ----------
+    guess : TwoStepDesign or DesignVector, optional
+        Starting point; a symmetric :class:`DesignVector` (e.g. the shipped gait's design) is expanded
+        with :meth:`TwoStepDesign.from_symmetric`. Default: the mirror of :func:`initial_guess`.
+    Other parameters as :func:`design_gait`.
+
+    Returns
+    -------
+    DesignResult
+        ``design`` is a :class:`TwoStepDesign`, ``metrics`` the list [right step, left step].
+    """
+    spec = spec or DesignSpec()
+    if guess is None:
+        guess = initial_guess(spec, model)
+    if isinstance(guess, DesignVector):
+        guess = TwoStepDesign.from_symmetric(guess)
+    cache = StepCache()
+
+    def residuals(model_, ws_, zz, spec_, h):
+        return two_step_residuals(model_, ws_, zz, spec_, h, cache=cache)
+
+    pjac = _ParallelTwoStepJacobian(model, spec, workers) if workers > 1 else None
+    try:
+        z, res = _optimize(model, spec, guess.pack(), TwoStepProblem, residuals, max_iter, tol, optimize_cost,
+                           workers, progress, broyden=True, parallel_jacobian=pjac, coarse_first=True)
+    finally:
+        if pjac is not None:
+            pjac.close()
+    td = TwoStepDesign.unpack(z, spec.degree)
+    ws = model.create_workspace()
+    metrics = [step_metrics(model, ws, td.step(s), spec.h_final, stance=s) for s in (Stance.RIGHT, Stance.LEFT)]
+    return DesignResult(res["status"], td, res["residual"], res["n_eval"], res["history"], metrics, res["wall_s"], res["message"])
+
+
+def _optimize(model, spec, z, problem_cls, residual_fun, max_iter, tol, optimize_cost, workers, progress,
+              broyden: bool = False, parallel_jacobian=None, coarse_first: bool = False):
+    """The two design stages on a packed design vector; returns (z, figures).
+
+    With ``broyden`` the polish keeps its finite-difference Jacobian between iterations with Broyden's
+    rank-one update J += (dr - J dz) dz^T / (dz^T dz), and recomputes it only when a step fails to
+    lower the residual (each finite-difference Jacobian costs one integration per unknown). With
+    ``coarse_first`` the polish first runs with the design integrator step ``spec.h_design`` (4x
+    cheaper) down to ``COARSE_TOL``, then continues with ``spec.h_final`` from there, keeping the Jacobian.
+    ``parallel_jacobian(fun, z, step, h)`` replaces the serial finite differences.
     """
     from scipy.optimize import minimize
 
-    spec = spec or DesignSpec()
-    dv0 = guess or initial_guess(spec, model)
-    z = dv0.pack()
     t_start = time.perf_counter()
     history: list[float] = []
     n_eval = {"n": 0}
+    n_eq = problem_cls.n_eq
 
     def say(line):
         if progress:
             progress(line)
 
     if optimize_cost:
-        prob = DesignProblem(model, spec, spec.h_design)
+        prob = problem_cls(model, spec, spec.h_design)
 
         def ev(zz):
             n_eval["n"] += 1
@@ -602,7 +888,7 @@ def design_gait(
         # One finite-difference sweep serves the cost gradient and both constraint Jacobians.
         jcache = {"key": None, "J": None}
 
-        par = _ParallelStack(model, spec, spec.h_design, workers) if workers > 1 else None
+        par = _ParallelStack(model, spec, spec.h_design, workers, problem_cls) if workers > 1 else None
 
         def jac_all(zz):
             zz = np.asarray(zz, float)
@@ -617,12 +903,13 @@ def design_gait(
                 jcache["key"], jcache["J"] = key, J
             return jcache["J"]
 
-        n_eq = N_EQ
         cons = [
             {"type": "eq", "fun": lambda zz: ev(zz)["eq"], "jac": lambda zz: jac_all(zz)[1 : 1 + n_eq]},
             {"type": "ineq", "fun": lambda zz: ev(zz)["ineq"], "jac": lambda zz: jac_all(zz)[1 + n_eq :]},
         ]
-        bounds = [(None, None)] * (z.size - 1) + [(0.3, 1.0)]
+        # Step durations (the last entry of each step's block) are bounded to [0.3, 1] s.
+        n_step = spec.degree * 6 + 7
+        bounds = [(0.3, 1.0) if (i + 1) % n_step == 0 else (None, None) for i in range(z.size)]
         res = minimize(
             lambda zz: ev(zz)["cost"],
             z,
@@ -640,46 +927,65 @@ def design_gait(
 
     # Stage 2: polish the equalities with the fine integrator step.
     ws = model.create_workspace()
+    h_now = {"h": spec.h_design if coarse_first else spec.h_final}
 
     def fun(zz):
         n_eval["n"] += 1
         try:
-            r = equality_residuals(model, ws, zz, spec, spec.h_final)
+            r = residual_fun(model, ws, zz, spec, h_now["h"])
         except (RuntimeError, np.linalg.LinAlgError, ValueError):
-            return np.full(N_EQ, 1e3)  # a trial step the model cannot integrate: reject it
-        return r if np.all(np.isfinite(r)) else np.full(N_EQ, 1e3)
+            return np.full(n_eq, 1e3)  # a trial step the model cannot integrate: reject it
+        return r if np.all(np.isfinite(r)) else np.full(n_eq, 1e3)
 
-    # Minimum-norm Gauss-Newton with backtracking: the system is under-determined (37 unknowns, 16
-    # residuals), so each step is the smallest change that zeroes the linearized residual.
+    def jacobian(zz):
+        if parallel_jacobian is not None:
+            n_eval["n"] += zz.size
+            return parallel_jacobian(fun, zz, 1e-8, h_now["h"])
+        return _fd_jacobian(fun, zz, 1e-8)
+
+    # Minimum-norm Gauss-Newton with backtracking: the system is under-determined (37 unknowns and 17
+    # residuals symmetric, 74 and 32 two-step), so each step is the smallest change that zeroes the
+    # linearized residual.
     r = fun(z)
+    J, fresh = None, False
     for k in range(1, max_iter + 1):
         nrm = float(np.abs(r).max())
         history.append(nrm)
-        say(f"[polish] iter {k:3d}  max|eq| {nrm:.3e}  ({time.perf_counter() - t_start:.0f} s)")
+        say(f"[polish] iter {k:3d}  max|eq| {nrm:.3e}  h {h_now['h']:.1e} s  ({time.perf_counter() - t_start:.0f} s)")
+        if h_now["h"] != spec.h_final and nrm <= COARSE_TOL:
+            h_now["h"] = spec.h_final  # switch to the fine step; the coarse Jacobian is a good start
+            r = fun(z)
+            continue
         if nrm <= tol:
             break
-        J = _fd_jacobian(fun, z, 1e-8)
+        if J is None or not broyden:
+            J, fresh = jacobian(z), True
         dz = -np.linalg.lstsq(J, r, rcond=None)[0]
         step = 1.0
         while step > 1e-4:
             z_try = z + step * dz
             r_try = fun(z_try)
             if np.abs(r_try).max() < nrm:
+                if broyden:
+                    sz = z_try - z
+                    J = J + np.outer(r_try - r - J @ sz, sz) / (sz @ sz)
+                    fresh = False
                 z, r = z_try, r_try
                 break
             step *= 0.5
         else:
+            if broyden and not fresh:
+                say("[polish] no decrease with the updated Jacobian; recomputing it by finite differences")
+                J = None
+                continue
             say("[polish] no decrease along the Gauss-Newton direction; stopping")
             break
     r = fun(z)
     resid = float(np.abs(r).max())
-    dv = DesignVector.unpack(z, spec.degree)
-    ws2 = model.create_workspace()
-    metrics = step_metrics(model, ws2, dv, spec.h_final)
     problems = []
     if resid > tol:
         problems.append(f"equality residual {resid:.2e} > tol {tol:.0e}")
-    ineq = DesignProblem(model, spec, spec.h_final).evaluate(z)["ineq"]
+    ineq = problem_cls(model, spec, spec.h_final).evaluate(z)["ineq"]
     if ineq.min() < -FEASIBILITY_TOL:
         problems.append(f"feasibility inequality violated (min margin {ineq.min():.3g})")
     status = "converged" if not problems else "not_converged"
@@ -688,4 +994,5 @@ def design_gait(
         if not problems
         else "; ".join(problems) + "; raise max_iter or start from another guess"
     )
-    return DesignResult(status, dv, resid, n_eval["n"], history, metrics, time.perf_counter() - t_start, msg)
+    return z, {"status": status, "residual": resid, "n_eval": n_eval["n"], "history": history,
+               "wall_s": time.perf_counter() - t_start, "message": msg}
