@@ -26,7 +26,6 @@ back in a form ``rcl`` reads exactly (floats with a round-trip representation).
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -148,9 +147,10 @@ def section_parameters(data: Mapping[str, Mapping[str, Any]], node_name: str) ->
 def _controller_types(subsystem) -> dict[str, type]:
     from biped_core.gains import LocalGains
 
-    from .controller_node import SETTINGS
+    from .controller_node import PARAMETERS
 
-    types: dict[str, type] = {name: ptype for name, (ptype, _d, _doc) in SETTINGS.items()}
+    py_type = {"double": float, "string": str, "bool": bool, "int": int}
+    types: dict[str, type] = {spec.name: py_type[spec.type] for spec in PARAMETERS}
     for name in LocalGains.parameter_names(subsystem.name):
         types[name] = float if name in ("k0", "k1") else list
     types["use_sim_time"] = bool
@@ -201,7 +201,9 @@ def controller_parameters(path: str | os.PathLike, subsystem, *, overrides: Mapp
     from biped_core.layout import HUMAN
 
     from .controller_factory import ControllerSettings, validate_gains
-    from .controller_node import MAX_INPUT_TIMEOUT, MAX_SAFE_DAMPING
+    from biped_core.parameter_spec import validate
+
+    from .controller_node import PARAMETERS
     from .topics import command_topic
 
     node = command_topic(subsystem).publisher
@@ -216,10 +218,12 @@ def controller_parameters(path: str | os.PathLike, subsystem, *, overrides: Mapp
     values.update(overrides or {})
     if values.get("use_sim_time"):
         raise _fail(path, f"/{node}: use_sim_time must be false (/clock is not one of the controller's inputs)")
-    for name, lo, hi in (("safe_damping", 0.0, MAX_SAFE_DAMPING), ("input_timeout", 0.0, MAX_INPUT_TIMEOUT),
-                         ("diagnostics_period", 0.0, 3600.0), ("control_period", 1e-9, 1.0)):
-        if name in values and not (math.isfinite(values[name]) and lo <= values[name] <= hi):
-            raise _fail(path, f"/{node}: {name} = {values[name]!r} is outside [{lo:g}, {hi:g}]")
+    for spec in PARAMETERS:  # the node's own table: the same ranges as its descriptors
+        if spec.name in values:
+            try:
+                validate(spec, values[spec.name])
+            except ParameterError as err:
+                raise _fail(path, f"/{node}: {err}") from None
     gain_names = LocalGains.parameter_names(subsystem.name)
     defaults = initial_gains()[0 if subsystem is HUMAN else 1]
     try:

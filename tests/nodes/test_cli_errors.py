@@ -30,7 +30,7 @@ BAD_GAIN_FILES = [
     ("nan gain", "/**:\n  ros__parameters:\n    k0: .nan\n", "k0 = nan must be a finite number in [1, 1e+06]"),
     ("huge gain", "/**:\n  ros__parameters:\n    k1: 1.0e+300\n", "k1 = 1e+300 must be a finite number"),
     ("too fast for the period", "/**:\n  ros__parameters:\n    k1: 1500.0\n", "too fast for the control period"),
-    ("negative damping", "/**:\n  ros__parameters:\n    safe_damping: -1.0\n", "safe_damping = -1.0 is outside [0, 1000]"),
+    ("negative damping", "/**:\n  ros__parameters:\n    safe_damping: -1.0\n", "safe_damping = -1.0 N m s/rad must be a finite number in [0, 1000]"),
     ("sim time", "/**:\n  ros__parameters:\n    use_sim_time: true\n", "use_sim_time must be false"),
     ("period mismatch", "/**:\n  ros__parameters:\n    control_period: 0.002\n", "control_period = 0.002 differs from --period"),
 ]
