@@ -114,8 +114,8 @@ def in_process_callback_times(n: int = 3000) -> dict:
                     topics.IMU_RIGHT_THIGH.name: conv.imu_to_msg(frame.imu[Stance.RIGHT], stamp_ns=ns, frame_id="right_thigh"),
                     topics.GAIT_PHASE.name: conv.phase_to_msg(frame.phase, stamp_ns=ns),
                 }
-                node._on_tick(ns, msgs)
-            out[node.get_name()] = node.timings.summary()
+                node.shell.on_tick(ns, msgs)
+            out[node.get_name()] = node.shell.callback_s.summary()
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)

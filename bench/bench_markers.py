@@ -43,12 +43,10 @@ def sim_publish_side(ctx, ticks: int = 4000, runs: int = 3) -> None:
         for rate in out:
             node = BipedSimNode(context=ctx, parameter_overrides=[Parameter("markers_rate", value=rate)])
             for k in range(200):  # warm-up (fills the trace)
-                node.tick = k
-                node._publish_tick()
+                node._publish_tick(k)
             t0 = time.perf_counter()
             for k in range(ticks):
-                node.tick = k
-                node._publish_tick()
+                node._publish_tick(k)
             out[rate].append((time.perf_counter() - t0) / ticks)
             node.destroy_node()
     print(f"\n== simulator publishing side per tick (in-process, {ticks} ticks, median of {runs})")

@@ -90,3 +90,57 @@ def wait_until(predicate: Callable[[], bool], spin_once: Callable[[float], None]
         if time.monotonic() >= deadline:
             return False
         spin_once(min(poll, max(0.0, deadline - time.monotonic())))
+
+
+def wait_for_graph(
+    node,
+    publishers: Mapping[str, object],
+    subscriptions: Iterable[object],
+    required_subscriptions: Mapping[str, Iterable[str]],
+    required_publications: Mapping[str, Iterable[str]],
+    listeners: Iterable[str],
+    listened_topics: Iterable[str],
+    spin_once: Callable[[float], None],
+    timeout: float,
+) -> None:
+    """Spin until the graph is complete and matched (the simulator's start condition).
+
+    Complete: every node of ``required_subscriptions`` / ``required_publications`` has its endpoints,
+    and every node of ``listeners`` (e.g. a recorder) subscribes to every topic of ``listened_topics``.
+    Matched: each of our ``publishers`` (``{topic: publisher}``) matches every subscribing node, and each
+    of our ``subscriptions`` has a publisher.
+
+    Raises
+    ------
+    biped_core.scheduler.StartupTimeout
+        Naming every node that is missing and what it does not subscribe to / publish.
+    """
+    import os
+
+    from biped_core.scheduler import StartupTimeout
+
+    listened = set(listened_topics)
+    listeners = list(listeners)
+    subscriptions = list(subscriptions)
+
+    def listeners_missing():
+        out = {}
+        for n in listeners:
+            lacking = listened - subscriptions_of_node(node, n)
+            if lacking:
+                out[n] = [f"subscription to {t}" for t in sorted(lacking)]
+        return out
+
+    def matched():
+        if any(pub.get_subscription_count() < len(subscribers_of(node, name)) for name, pub in publishers.items()):
+            return False
+        return all(s.get_publisher_count() >= 1 for s in subscriptions)
+
+    def ready():
+        return not missing_endpoints(node, required_subscriptions, required_publications) and not listeners_missing() and matched()
+
+    if not wait_until(ready, spin_once, timeout):
+        missing = missing_endpoints(node, required_subscriptions, required_publications)
+        missing.update(listeners_missing())
+        detail = describe_missing(missing, node_names(node)) or "endpoints discovered but not matched"
+        raise StartupTimeout(f"startup timeout after {timeout:g} s on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: {detail}")

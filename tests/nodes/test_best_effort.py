@@ -52,7 +52,7 @@ def test_controller_sensor_subscriptions(ros_context, best_effort):
     )
     try:
         want = ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE
-        rel = _reliabilities(node._sync.subscriptions)
+        rel = _reliabilities(node._subscriptions_in)
         assert len(rel) == 4 and set(rel.values()) == {want}, rel
     finally:
         node.destroy_node()
@@ -72,10 +72,10 @@ def test_realtime_simulator_takes_a_future_stamped_command_as_the_answer_to_its_
     try:
         period = node.period_ns
         node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.ones(3), stamp_ns=400 * period, frame_id="stale"))
-        assert node._commands["human"][0] == 0 and np.array_equal(node._commands["human"][1], np.ones(3))
-        node.tick = 1  # tick 1 published: its answer replaces the stale one
+        assert node.scheduler.commands["human"][0] == 0 and np.array_equal(node.scheduler.commands["human"][1], np.ones(3))
+        node.scheduler.tick = 1  # tick 1 published: its answer replaces the stale one
         node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.full(3, 2.0), stamp_ns=period))
-        assert node._commands["human"][0] == period and np.array_equal(node._commands["human"][1], np.full(3, 2.0))
+        assert node.scheduler.commands["human"][0] == period and np.array_equal(node.scheduler.commands["human"][1], np.full(3, 2.0))
         assert node.rejected == 0
     finally:
         node.destroy_node()

@@ -250,7 +250,7 @@ def test_a_failing_control_law_gives_the_safe_command_and_an_error(ros_context):
             assert "the controller failed at t = " in st.message
         rig.node.gains.controller = real
         assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - MS] == ""
-        assert rig.node.controller_failures == 2
+        assert rig.node.shell.controller_failures == 2
     finally:
         rig.close()
 
@@ -311,7 +311,7 @@ def test_a_silent_topic_makes_the_ticks_safe_until_it_comes_back(ros_context):
         st = wait_for_status(rig, lambda s: s.level == ERROR and "(stale)" in s.message)
         assert f"rejected {IMU_LEFT_THIGH.name}: no message for more than 0.5 s (stale)" in st.message
         assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - MS] == ""  # the IMU is back
-        assert rig.node.safe_ticks == 3
+        assert rig.node.shell.safe_ticks == 3
     finally:
         rig.close()
 
@@ -340,8 +340,9 @@ def test_a_repeating_fault_is_reported_at_the_diagnostics_rate_with_growing_coun
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["-p", "safe_damping:=-1.0"], "safe_damping = -1.0 N m s/rad must be a finite number in [0, 1000]"),
-        (["-p", "input_timeout:=1000.0"], "input_timeout = 1000.0 s must be a finite number in [0, 60]"),
+        # outside the descriptor's range: rclpy refuses the declaration, naming the range
+        (["-p", "safe_damping:=-1.0"], "safe_damping out of range Min: 0.0, Max: 1000.0"),
+        (["-p", "input_timeout:=1000.0"], "input_timeout out of range Min: 0.0, Max: 60.0"),
         (["-p", "safe_damping:=5"], "parameter 'safe_damping' of human_controller"),
         (["-p", "use_sim_time:=true"], "use_sim_time must be false"),
         (["-p", "gait_file:=/no/such/gait.npz", "-p", "control_period:=0.0"], "control_period"),

@@ -121,8 +121,7 @@ def test_simulator_publishes_markers_at_its_rate_stamped_with_sim_time(ros_conte
     try:
         assert spin_until(ex, lambda: node._pubs[BIPED_MARKERS.name].get_subscription_count() >= 1, 10)
         for tick in range(25):  # ticks 0, 10, 20 are due
-            node.tick = tick
-            node._publish_tick()
+            node._publish_tick(tick)
         assert spin_until(ex, lambda: len(got) >= 3, 10)
         ex.spin_once(timeout_sec=0.2)
         assert [ns_from_stamp(a.markers[0].header.stamp) for a in got] == [0, 10_000_000, 20_000_000]
@@ -136,11 +135,14 @@ def test_simulator_publishes_markers_at_its_rate_stamped_with_sim_time(ros_conte
 
 @pytest.mark.parametrize(
     "params, match",
-    [({"markers_rate": -1.0}, "markers_rate must be >= 0"), ({"markers_trace_length": 1}, "markers_trace_length must be >= 2"),
-     ({"real_time_factor": 0.0}, "real_time_factor: real time factor must be in"), ({"real_time_factor": float("nan")}, "real_time_factor: real time factor must be in"),
-     ({"real_time_factor": 1e3}, "real_time_factor: real time factor must be in")],
+    [({"markers_rate": -1.0}, "markers_rate out of range Min: 0.0"), ({"markers_trace_length": 1}, "markers_trace_length out of range. Min: 2"),
+     ({"real_time_factor": 0.0}, r"real_time_factor = 0.0 sim s per wall s must be a finite number in \(0, 100\]"),
+     ({"real_time_factor": float("nan")}, "real_time_factor"),
+     ({"real_time_factor": 1e3}, "real_time_factor out of range .*Max: 100.0")]
 )
 def test_bad_simulator_parameters_are_rejected(sim_node, params, match):
+    """Out of the descriptor's range: rclpy refuses the declaration; an excluded bound (real_time_factor
+    0): the spec's validation. Either way a ParameterError naming the parameter."""
     with pytest.raises(ParameterError, match=match):
         sim_node(**params)
 

@@ -232,7 +232,7 @@ def apply_tick(node, model: Model, ns: int, stance: Stance, sent: list):
     model.last_stance = stance
     msgs = messages(node.subsystem, ns, stance)
     n = len(sent)
-    node._on_tick(ns, msgs)
+    node.shell.on_tick(ns, msgs)
     assert len(sent) == n + 1 and sent[-1][1] == ns and sent[-1][2] == "", "the tick was not answered by the control law"
     expected = make_controller(node.subsystem, model.active, node.settings).command(node.to_measurement(msgs))
     np.testing.assert_array_equal(sent[-1][0], expected)

@@ -236,7 +236,7 @@ def test_bad_sensor_messages_are_answered_with_the_safe_command(prosthesis_rig):
     bad = rig.messages(Stance.RIGHT)
     bad[topics.IMU_LEFT_THIGH.name].orientation.w = 3.0
     np.testing.assert_array_equal(rig.tick(Stance.RIGHT, bad), safe)
-    assert rig.node.rejected == 3 and rig.node.safe_ticks == 3
+    assert rig.node.shell.rejected == 3 and rig.node.shell.safe_ticks == 3
     assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - 1_000_000] == ""  # still alive, control law again
 
 

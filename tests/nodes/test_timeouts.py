@@ -77,7 +77,7 @@ def test_simulator_rejects_bad_parameters_with_a_clear_message(processes):
 
     sim = processes.start_node(SIM_NODE, "-p", "initial_state:=[0.0, 1.0]")
     assert wait_for_exit(sim, 60) == 2
-    assert "initial_state must be 18 finite doubles" in processes.log(SIM_NODE)
+    assert "initial_state = [0.0, 1.0] rad, rad/s must have 0 or 18 values, got 2" in processes.log(SIM_NODE)
 
 
 def test_simulator_rejects_a_malformed_wait_for_subscribers_entry(processes):
