@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import GaitFileError, NonFiniteError, ParameterError, RobotFell, StateShapeError
+from .gains import DEFAULT_K0, DEFAULT_K1
 
 USER_ERRORS = (GaitFileError, ParameterError, StateShapeError, NonFiniteError, FileNotFoundError)
 
@@ -196,8 +197,8 @@ def poincare_main(argv=None) -> int:
     """``biped-poincare``: A(xi), its spectrum and (with --check) the agreement with finite differences."""
     p = argparse.ArgumentParser(prog="biped-poincare", description="Poincaré-map Jacobian of the decentralized closed loop.")
     p.add_argument("--xi", default="initial", help="initial | gains.yaml | xi.npy/.txt (78 values)")
-    p.add_argument("--k0", type=float, default=900.0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
-    p.add_argument("--k1", type=float, default=60.0, help="output PD damping, 1/s (ignored for .yaml)")
+    p.add_argument("--k0", type=float, default=DEFAULT_K0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
+    p.add_argument("--k1", type=float, default=DEFAULT_K1, help="output PD damping, 1/s (ignored for .yaml)")
     p.add_argument("--gait", type=Path, default=None)
     p.add_argument("--check", action="store_true", help="compare with central differences of the nonlinear map")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import OrbitDecoupling, OutputZeroingController, orbit_decoupling
-from .gains import LocalGains, gains_from_xi, initial_gains
+from .gains import DEFAULT_K0, DEFAULT_K1, LocalGains, gains_from_xi, initial_gains
 from .gait import Gait
 from .layout import NU, Stance
 from .measurements import measure_human, measure_prosthesis
@@ -45,8 +45,8 @@ def decentralized_controller(
     prosthesis_gains: LocalGains | None = None,
     *,
     xi: np.ndarray | None = None,
-    k0: float = 900.0,
-    k1: float = 60.0,
+    k0: float = DEFAULT_K0,
+    k1: float = DEFAULT_K1,
     decoupling: OrbitDecoupling | None = None,
 ) -> DecentralizedController:
     """The paper's decentralized output-zeroing closed loop for given gains (default xi0).

@@ -24,6 +24,9 @@ N_XI = 2 * N_XI_PER_STANCE  # 78
 #: only rejects absurd sets that would make the decoupling matrix numerically meaningless.
 H_ENTRY_BOUND = 1e3
 #: Bounds of the PD gains of the output dynamics ddy + k1 dy + k0 y = 0.
+#: The default gains of the output dynamics ddy + k1 dy + k0 y = 0: k0 (1/s^2) and k1 (1/s), critically
+#: damped (k1^2 = 4 k0), a time constant of 2/k1 = 33 ms.
+DEFAULT_K0, DEFAULT_K1 = 900.0, 60.0
 K0_BOUNDS = (1.0, 1e6)  # 1/s^2
 K1_BOUNDS = (0.1, 2e3)  # 1/s
 
@@ -79,8 +82,8 @@ class LocalGains:
     subsystem: str
     right_stance: StanceGains
     left_stance: StanceGains
-    k0: float = 900.0
-    k1: float = 60.0
+    k0: float = DEFAULT_K0
+    k1: float = DEFAULT_K1
 
     def __post_init__(self):
         if self.subsystem not in ("human", "prosthesis"):
@@ -158,7 +161,7 @@ def xi_from_gains(human: LocalGains, prosthesis: LocalGains) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def gains_from_xi(xi, *, k0: float = 900.0, k1: float = 60.0) -> tuple[LocalGains, LocalGains]:
+def gains_from_xi(xi, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1) -> tuple[LocalGains, LocalGains]:
     """Inverse of :func:`xi_from_gains` (the PD gains are not part of xi)."""
     xi = np.asarray(xi, dtype=float)
     if xi.shape != (N_XI,):
@@ -202,7 +205,7 @@ HUMAN_TORSO_OUTPUTS = (("torso_roll",), ("torso_pitch",), ("right_knee",))
 HUMAN_THIGH_OUTPUTS = (("torso_roll", "right_hip_roll"), ("torso_pitch", "right_hip_pitch"), ("right_knee",))
 
 
-def initial_gains(*, k0: float = 900.0, k1: float = 60.0) -> tuple[LocalGains, LocalGains]:
+def initial_gains(*, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1) -> tuple[LocalGains, LocalGains]:
     """xi0 "from physical intuition", the usual virtual-constraint choice for a 3D walker.
 
     Human, own stance (right stance): the stance hip keeps the trunk upright -- torso roll and pitch

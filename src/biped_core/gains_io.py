@@ -4,13 +4,13 @@ Format (the ``/node: ros__parameters:`` form loaded by ``--ros-args --params-fil
 
     /human_controller:
       ros__parameters:
-        k0: 900.0
-        k1: 60.0
+        k0: 1600.0                   # e.g.
+        k1: 80.0
         right_stance.H: [...]        # 3x6 row-major
         left_stance.H: [...]
     /prosthesis_controller:
       ros__parameters:
-        k0: 900.0
+        k0: 1600.0
         ...
         right_stance.H_imu: [...]    # 3x4 row-major
 

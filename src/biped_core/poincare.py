@@ -36,7 +36,7 @@ from scipy.interpolate import make_interp_spline
 
 from .controllers import OrbitDecoupling, error_jacobian_q, orbit_decoupling
 from .dynamics import stance_acceleration, stance_jacobians
-from .gains import N_XI, N_XI_PER_STANCE, LocalGains, xi_from_gains
+from .gains import DEFAULT_K0, DEFAULT_K1, N_XI, N_XI_PER_STANCE, LocalGains, xi_from_gains
 from .gait import Gait
 from .gait_design import solve_step
 from .impact import guard_gradient, impact_jacobian
@@ -336,7 +336,7 @@ def section_basis(lin: OrbitLinearization) -> np.ndarray:
     return U[:, :NX - 1]
 
 
-def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=900.0, k1=60.0, sensitivity: bool = False) -> JacobianResult:
+def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, sensitivity: bool = False) -> JacobianResult:
     """A(xi) (and dA/dxi) of the two-step Poincaré map at the invariant fixed point.
 
     Parameters

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .closed_loop import decentralized_controller
+from .gains import DEFAULT_K0, DEFAULT_K1
 from .layout import NX
 from .simulate import SimOptions, simulate
 
@@ -22,7 +23,7 @@ def poincare_map(model, gait, controller, x: np.ndarray, *, rtol: float = FD_RTO
     return res.steps[-1].x_plus
 
 
-def fd_jacobian(model, gait, xi, *, k0=900.0, k1=60.0, step: float = FD_STATE_STEP) -> np.ndarray:
+def fd_jacobian(model, gait, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_STATE_STEP) -> np.ndarray:
     """Central differences (18, 18) of the nonlinear Poincaré map at x* (36 two-step simulations)."""
     ctrl = decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1)
     A = np.zeros((NX, NX))
@@ -33,7 +34,7 @@ def fd_jacobian(model, gait, xi, *, k0=900.0, k1=60.0, step: float = FD_STATE_ST
     return A
 
 
-def fd_sensitivity_error(lin, xi, dA, *, k0=900.0, k1=60.0, step: float = FD_PARAM_STEP, params=None) -> float:
+def fd_sensitivity_error(lin, xi, dA, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_PARAM_STEP, params=None) -> float:
     """max |dA - dA_fd| / max |dA_fd| over the given parameters (default all 78): central differences of A."""
     from .poincare import jacobian
 

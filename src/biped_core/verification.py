@@ -17,6 +17,7 @@ import numpy as np
 
 from .closed_loop import decentralized_controller
 from .gait import Gait
+from .gains import DEFAULT_K0, DEFAULT_K1
 from .layout import COORDINATE_NAMES, NQ, mirror_x
 from .model import BipedModel, build_model
 from .simulate import SimOptions, simulate
@@ -84,8 +85,8 @@ def walk(
     amplitude_deg_s: float,
     *,
     n_steps: int = 50,
-    k0: float = 900.0,
-    k1: float = 60.0,
+    k0: float = DEFAULT_K0,
+    k1: float = DEFAULT_K1,
     stop_when_converged: bool = False,
     controller=None,
 ) -> Walk:
@@ -138,7 +139,7 @@ def _run(job):
 class WalkPool:
     """Runs walks of one (gait, xi) on a process pool (each worker builds its own model)."""
 
-    def __init__(self, model: BipedModel, gait_path, xi, *, k0=900.0, k1=60.0, workers: int = 2):
+    def __init__(self, model: BipedModel, gait_path, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, workers: int = 2):
         self.pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("fork"), initializer=_init,
             initargs=(model.params, str(gait_path) if gait_path is not None else None, np.asarray(xi), k0, k1),

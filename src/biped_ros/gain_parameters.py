@@ -163,7 +163,7 @@ class GainParameters:
             except InvalidParameterTypeException as err:
                 raise ParameterError(
                     f"parameter {name!r} of {node.get_name()} has the wrong type ({err}); "
-                    "gains are doubles: write 900.0, not 900, and [1.0, 0.0, ...] for matrices"
+                    "gains are doubles: write 1600.0, not 1600, and [1.0, 0.0, ...] for matrices"
                 ) from None
             except InvalidParameterValueException as err:
                 raise ParameterError(f"parameter {name!r} of {node.get_name()}: {err}") from None

@@ -9,7 +9,7 @@ Format (the one ``--ros-args --params-file`` reads)::
 
     /human_controller:          # or human_controller:, or /** for every node
       ros__parameters:
-        k0: 900.0
+        k0: 1600.0
         right_stance.H: [...]   # nested mappings (right_stance: {H: [...]}) are flattened with '.'
 
 Values: booleans, integers, floats, strings, and non-empty lists of one of these (integers and floats

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import matrix_balance
 
-from biped_core.gains import N_XI, gains_from_xi, initial_gains, xi_from_gains
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1, N_XI, gains_from_xi, initial_gains, xi_from_gains
 from biped_core.layout import MIRROR_X, Stance
 from biped_core.poincare import OrbitLinearization, jacobian
 
@@ -157,8 +157,8 @@ def tune_biped(
     lin: OrbitLinearization,
     xi0: np.ndarray | None = None,
     *,
-    k0: float = 900.0,
-    k1: float = 60.0,
+    k0: float = DEFAULT_K0,
+    k1: float = DEFAULT_K1,
     method: str = "paper",
     w: float = 1.0,
     max_iter: int = 10,
@@ -209,7 +209,7 @@ def tune_biped(
     )
 
 
-def refine_biped(lin: OrbitLinearization, xi: np.ndarray, *, k0: float = 900.0, k1: float = 60.0,
+def refine_biped(lin: OrbitLinearization, xi: np.ndarray, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1,
                  horizon: int = 10, max_iter: int = 200, time_limit: float | None = 600.0, progress=None,
                  verbose: bool = False):
     """Transient-growth refinement (:func:`bmi_tuner.refine.refine_transient`) of the biped's xi, in the

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1
+
 from .biped import DEFAULT_TRUST_RADIUS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,8 +37,8 @@ def main(argv=None) -> int:
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
                    help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
     p.add_argument("--method", choices=("paper", "per_step"), default="paper")
-    p.add_argument("--k0", type=float, default=900.0)
-    p.add_argument("--k1", type=float, default=60.0)
+    p.add_argument("--k0", type=float, default=DEFAULT_K0)
+    p.add_argument("--k1", type=float, default=DEFAULT_K1)
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")

@@ -44,7 +44,7 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 
 from biped_ros.read_only_parameters import declare_read_only
 from biped_core.errors import ParameterError
-from biped_core.gains import LocalGains
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1, LocalGains
 from biped_ros.conversions import MessageError, phase_from_msg
 from biped_ros.gain_parameters import describe_changes
 from biped_ros.set_gains import SetGainsError, set_parameters
@@ -143,8 +143,8 @@ class BmiTunerNode(Node):
             ("call_timeout", 5.0, "s to wait for each parameter service call"),
             ("result_file", "", "write what was pushed and the accept/reject results as JSON here (empty: do not)"),
             ("exit_after_push", True, "exit after the push (false: keep running until SIGINT/SIGTERM)"),
-            ("tune.k0", 900.0, "source tune: k0 of the output dynamics, 1/s^2 (not tuned)"),
-            ("tune.k1", 60.0, "source tune: k1 of the output dynamics, 1/s (not tuned)"),
+            ("tune.k0", DEFAULT_K0, "source tune: k0 of the output dynamics, 1/s^2 (not tuned)"),
+            ("tune.k1", DEFAULT_K1, "source tune: k1 of the output dynamics, 1/s (not tuned)"),
             ("tune.max_iter", 10, "source tune: outer iterations of the BMI algorithm"),
             ("tune.target", 0.5, "source tune: stop when rho(A) < target"),
             ("tune.refine", True, "source tune: run the transient refinement after the BMI (an extension beyond the paper)"),

@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from biped_core.gains import LocalGains
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1, LocalGains
 
 REPO = Path(__file__).resolve().parents[2]
 #: The cached result of ``bmi-tune`` (paper BMI + transient refinement).
@@ -75,8 +75,8 @@ def load_cached(path: str | Path | None = None) -> TunedGains:
 def tune_now(
     gait_file: str | Path | None = None,
     *,
-    k0: float = 900.0,
-    k1: float = 60.0,
+    k0: float = DEFAULT_K0,
+    k1: float = DEFAULT_K1,
     max_iter: int = 10,
     target: float = 0.5,
     refine: bool = True,
