@@ -150,3 +150,14 @@ def test_bad_simulator_parameters_are_rejected(sim_node, params, match):
 def test_markers_can_be_switched_off(sim_node):
     node = sim_node(markers_rate=0.0)
     assert node.marker_every == 0 and node._markers is None
+
+
+def test_simulator_parameters_carry_their_ranges(sim_node):
+    """``ros2 param describe`` shows the spec table's ranges (FloatingPointRange / IntegerRange)."""
+    node = sim_node()
+    rate = node.describe_parameter("markers_rate")
+    assert rate.read_only and (rate.floating_point_range[0].from_value, rate.floating_point_range[0].to_value) == (0.0, 1e6)
+    assert "Hz" in rate.description
+    steps = node.describe_parameter("steps")
+    assert steps.integer_range[0].from_value == 1
+    assert "one of lockstep | realtime" in node.describe_parameter("mode").additional_constraints
