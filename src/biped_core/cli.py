@@ -16,6 +16,7 @@ import numpy as np
 from .cli_text import STDOUT, add_json_argument, emit_json, plain
 from .errors import GaitFileError, NonFiniteError, ParameterError, RobotFell, StateShapeError
 from .subject import SubjectMismatchError
+from .gains import DEFAULT_K0, DEFAULT_K1
 
 USER_ERRORS = (GaitFileError, ParameterError, StateShapeError, NonFiniteError, FileNotFoundError, SubjectMismatchError)
 
@@ -237,8 +238,8 @@ def poincare_main(argv=None) -> int:
     """``biped-poincare``: A(xi), its spectrum and (with --check) the agreement with finite differences."""
     p = argparse.ArgumentParser(prog="biped-poincare", description="Poincaré-map Jacobian of the decentralized closed loop.")
     p.add_argument("--xi", default="initial", help="initial | gains.yaml | xi.npy/.txt (78 values)")
-    p.add_argument("--k0", type=float, default=900.0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
-    p.add_argument("--k1", type=float, default=60.0, help="output PD damping, 1/s (ignored for .yaml)")
+    p.add_argument("--k0", type=float, default=DEFAULT_K0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
+    p.add_argument("--k1", type=float, default=DEFAULT_K1, help="output PD damping, 1/s (ignored for .yaml)")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--check", action="store_true", help="compare with central differences of the nonlinear map")
     add_json_argument(p)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from biped_core.cli_text import STDOUT, add_json_argument, plain
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1
 
 from .biped import DEFAULT_TRUST_RADIUS
 
@@ -38,8 +39,8 @@ def main(argv=None) -> int:
                    help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
     p.add_argument("--method", choices=("paper", "per_step"), default="paper",
                    help="paper: the paper's BMI, one Lyapunov matrix for the two-step map (default); per_step: one per step (extension)")
-    p.add_argument("--k0", type=float, default=900.0, help="proportional output gain of both controllers, 1/s^2 (900)")
-    p.add_argument("--k1", type=float, default=60.0, help="derivative output gain of both controllers, 1/s (60)")
+    p.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain of both controllers, 1/s^2 ({DEFAULT_K0:g})")
+    p.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain of both controllers, 1/s ({DEFAULT_K1:g})")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
