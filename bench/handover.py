@@ -18,7 +18,6 @@ model (the paper's xi0: rho 1.7253 on its model; the shipped xi0: 3.89).
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import sys
 import time
@@ -77,41 +76,11 @@ def run(model, gait, ctl0, ctl1, x0, n_switch, steps, dt) -> dict:
 
 
 def intuitive_scan(lin) -> list[tuple[float, str]]:
-    """rho(A(xi0)) for combinations of intuitive output choices; sorted, smallest first."""
-    from biped_core.gains import HUMAN_THIGH_OUTPUTS, HUMAN_TORSO_OUTPUTS, LocalGains, StanceGains, output_rows, xi_from_gains
-    from biped_core.layout import HUMAN, IMU_ANGLE_NAMES, N_PSI, PROSTHESIS
-    from biped_core.poincare import jacobian
+    """rho(A(xi0)) for combinations of intuitive output choices; sorted, smallest first
+    (the generator lives in :mod:`bmi_tuner.intuitive`, shared with ``bench/intuitive_starts.py``)."""
+    from bmi_tuner.intuitive import intuitive_scan as scan
 
-    def human(kind):
-        # rows: a roll output, a pitch output, the knee (names of biped_core.layout.COORDINATE_NAMES)
-        roll, pitch = {
-            "joints": (("right_hip_roll",), ("right_hip_pitch",)),  # the right leg's own joint angles
-            "torso": HUMAN_TORSO_OUTPUTS[:2],  # torso roll and pitch (the stance hip keeps the trunk upright)
-            "thigh": HUMAN_THIGH_OUTPUTS[:2],  # absolute thigh roll and pitch (torso + hip)
-            "torso-roll": (("torso_roll",), ("right_hip_pitch",)),  # torso roll, hip pitch
-            "thigh-roll": (("torso_roll", "right_hip_roll"), ("right_hip_pitch",)),  # absolute thigh roll, hip pitch
-        }[kind]
-        return output_rows(HUMAN, (roll, pitch, ("right_knee",)))
-
-    def prosthesis(kind):
-        H, Hh = np.eye(3), np.zeros((3, N_PSI))
-        if kind == "thigh-roll":  # absolute thigh roll from the left thigh IMU instead of the hip roll joint
-            H[0, PROSTHESIS.coordinate_names.index("left_hip_roll")] = 0.0
-            Hh[0, IMU_ANGLE_NAMES.index("left_thigh_roll")] = 1.0
-        return H, Hh
-
-    z = np.zeros((3, 0))
-    out = []
-    hk, pk = ("joints", "torso", "thigh", "torso-roll", "thigh-roll"), ("joints", "thigh-roll")
-    for hs, hw, ps, pw in itertools.product(hk, hk, pk, pk):
-        hum = LocalGains("human", StanceGains(human(hs), z), StanceGains(human(hw), z), 900.0, 60.0)
-        pro = LocalGains("prosthesis", StanceGains(*prosthesis(ps)), StanceGains(*prosthesis(pw)), 900.0, 60.0)
-        try:
-            rho = jacobian(lin, xi_from_gains(hum, pro)).spectral_radius
-        except (ValueError, np.linalg.LinAlgError):  # a singular decoupling matrix along the orbit
-            continue
-        out.append((float(rho), f"human {hs} (own stance) / {hw} (own swing); prosthesis {ps} / {pw}"))
-    return sorted(out)
+    return scan(lin)
 
 
 def main(argv=None) -> int:

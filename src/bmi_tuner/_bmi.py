@@ -168,10 +168,12 @@ class BMISolver:
         return -wm * mu + we * float(d @ d)
 
     def _evaluate(self, s: _State, sol: SDPSolution, t: float) -> _Trial | None:
+        d_t = s.d + t * (sol.dxi - s.d)
+        if float(np.linalg.norm(d_t)) > self._max_step:
+            return None  # outside the outer radius (where the true Jacobian disagreed with the linearization)
         W_t, cond = normalize(_blend(s.W, sol.W, t))
         if W_t is None or cond > self.o["kappa"]:
             return None
-        d_t = s.d + t * (sol.dxi - s.d)
         mu_t = self._exact_mu(d_t, W_t)
         return _Trial(t, d_t, W_t, mu_t, self._merit(s, mu_t, d_t))
 
@@ -261,14 +263,15 @@ class BMISolver:
         return None
 
     # -- the phase machine -----------------------------------------------------------------------
-    def solve(self, F, S, W_prev, bmi_deadline, total_deadline, *, d0=None, r0=1.0) -> BMIOutcome:
+    def solve(self, F, S, W_prev, bmi_deadline, total_deadline, *, d0=None, r0=1.0, max_step=math.inf) -> BMIOutcome:
         """One BMI at the factors F (list of m (n, n)) with sensitivities S (list of m (p, n, n)).
 
         W (and every candidate) is a tuple of m Lyapunov matrices (m = 1: one). ``d0`` is the start
-        step (phase 0's, default 0) and ``r0`` the initial trust radius of dxi (xi units).
+        step (phase 0's, default 0), ``r0`` the initial trust radius of dxi (xi units) and
+        ``max_step`` a bound on ``||dxi||`` (the outer radius; candidates beyond it are rejected).
         """
         o = self.o
-        self._F, self._S, self._r0 = F, S, r0
+        self._F, self._S, self._r0, self._max_step = F, S, r0, max_step
         self.sdp.set_outer(F, S)
         s = self._start(np.zeros(self.p) if d0 is None else np.asarray(d0, dtype=float), W_prev, r0)
         out = BMIOutcome(s.d, s.W, s.mu, st.MAX_INNER, mu_start=s.mu)
@@ -303,6 +306,7 @@ class BMISolver:
                 step = acc.t * math.sqrt(float((sol.dxi - s.d) @ (sol.dxi - s.d))) / s.r_xi
                 s.d, s.W, s.mu, s.f = acc.d, acc.W, acc.mu, acc.f
                 _update_trust_region(s, acc, ratio, step)
+                s.r_xi = min(s.r_xi, 2.0 * self._max_step)
                 small = decrease <= o["inner_ftol"] * max(1.0, abs(s.f))
             else:
                 _update_trust_region(s, None, 0.0, 0.0)

@@ -571,8 +571,9 @@ class _Outer:
     """The outer iteration's state: the iterate, its factors, and the scale-free outer radius.
 
     ``radius`` bounds ||dxi|| for phase 0 and the outer line search (inf until the true Jacobian first
-    disagrees with the linearization); ``last_step`` is the length of the last accepted outer step, the
-    natural first trust radius of the next BMI when the user gives none.
+    disagrees with the linearization); ``step_scale`` is the first trust radius of every BMI when the
+    user gives none: set once, from the length of the first phase-0 step (at least the sensitivity
+    scale), and only ever lowered, to the length the outer line search accepted.
     """
 
     def __init__(self, factors_of, sens_of, xi, o, t_start):
@@ -586,7 +587,7 @@ class _Outer:
         self.solver = None
         self.W = None
         self.radius = math.inf
-        self.last_step = None
+        self.step_scale = None
         self.deadline = None if o["time_limit"] is None else t_start + o["time_limit"]
 
     def finish(self, status, message):
@@ -631,10 +632,12 @@ class _Outer:
             if rho_new < self.rho or norm == 0.0:
                 if t < 1.0:
                     self.radius = t * norm
+                    self.step_scale = None if self.step_scale is None else min(self.step_scale, t * norm)
                 elif math.isfinite(self.radius):
                     self.radius = max(self.radius, 2.0 * norm)
                 return t, F_new, rho_new
         self.radius = _OUTER_REJECT_SHRINK * norm
+        self.step_scale = None if self.step_scale is None else min(self.step_scale, self.radius)
         return 0.0, None, self.rho
 
 
@@ -677,11 +680,13 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
         if o["trust_radius"] is not None:
             r0 = o["trust_radius"]
         else:
-            # Scale-free: the length of phase 0's step or of the last accepted outer step, never below the
-            # sensitivity scale, never above the outer radius.
-            r0 = max([_default_radius(run.F, S)] + [x for x in (run.last_step, None if d0 is None else float(np.linalg.norm(d0))) if x])
-            r0 = min(r0, run.radius) if math.isfinite(run.radius) and run.radius > 0 else r0
-        res = run.solver.solve(run.F, S, run.W, bmi_deadline, run.deadline, d0=d0, r0=r0)
+            # Scale-free: the length of the first phase-0 step, never below the sensitivity scale; lowered
+            # only by the outer line search (see _Outer).
+            if run.step_scale is None:
+                run.step_scale = max(_default_radius(run.F, S), 0.0 if d0 is None else float(np.linalg.norm(d0)))
+            r0 = run.step_scale
+        res = run.solver.solve(run.F, S, run.W, bmi_deadline, run.deadline, d0=d0, r0=r0,
+                               max_step=max(run.radius, float(np.linalg.norm(d0)) if d0 is not None else 0.0))
         bmi_seconds = time.perf_counter() - t_bmi - (run.solver.sdp.setup_seconds - setup_before)
         rho_hat = spectral_radius(product(_lin(run.F, S, res.dxi)))
         step_norm = float(np.linalg.norm(res.dxi))
@@ -717,7 +722,7 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
                                   "mu_min or a different xi0 may help")
         else:
             run.xi, run.F, run.W = run.xi + t * res.dxi, F_new, res.W
-            run.rho, run.last_step, S = rho_new, t * step_norm, None
+            run.rho, S = rho_new, None
             run.add(record(rho_new, t))
             if run.rho < target:
                 return run.finish(st.CONVERGED, f"rho(A(xi)) = {run.rho:.6g} < target {target:g} after {it + 1} outer iteration(s)")

@@ -112,6 +112,30 @@ def rho_and_gradient(A: np.ndarray, S: np.ndarray):
     return float(r), grad
 
 
+def abscissa_and_gradient(M: np.ndarray, S: np.ndarray):
+    """Spectral abscissa ``alpha(M) = max Re lambda`` and its gradient (p,) through the rightmost eigenvalue.
+
+    ``d Re(lambda) / dxi_k = Re(v^H M_k u / v^H u)`` (assumed simple), u, v right and left eigenvectors.
+
+    Parameters
+    ----------
+    M : (n, n) array
+    S : (p, n, n) array
+        ``S[k] = dM/dxi_k``.
+    """
+    lam, VR = np.linalg.eig(M)
+    i = int(np.argmax(lam.real))
+    u = VR[:, i]
+    vl = np.linalg.inv(VR).conj().T[:, i]
+    dl = np.einsum("i,kij,j->k", vl.conj(), S, u) / (vl.conj() @ u)
+    return float(lam[i].real), np.real(dl)
+
+
+def spectral_abscissa(M: np.ndarray) -> float:
+    """``max Re lambda`` of a square matrix (n, n)."""
+    return float(np.max(np.linalg.eigvals(M).real))
+
+
 def minimize_spectral_radius(
     jacobian,
     xi0,
@@ -147,6 +171,57 @@ def minimize_spectral_radius(
     BMICallableError, BMIShapeError, BMINonFiniteError, BMIOptionError
         As :func:`bmi_tuner.tune`.
     """
+    return _minimize(jacobian, xi0, sensitivity, method, time_limit, v.in_range("target", target, 0.0, 1.0), max_iter,
+                     spectral_radius, rho_and_gradient, "rho")
+
+
+def minimize_spectral_abscissa(
+    matrix,
+    xi0,
+    *,
+    sensitivity=None,
+    method: str = "bfgs",
+    time_limit: float = 10.0,
+    target: float = -1e-6,
+    max_iter: int = 10_000,
+) -> BaselineResult:
+    """Minimize the spectral abscissa ``alpha(matrix(xi)) = max Re lambda`` (continuous time) from ``xi0``.
+
+    The same driver as :func:`minimize_spectral_radius`; the result's ``spectral_radius`` field holds
+    the best abscissa. This is the naive user's baseline on static-output-feedback problems
+    (``bench/sof_benchmark.py``).
+
+    Parameters
+    ----------
+    matrix : callable, xi (p,) -> (n, n) array
+    xi0 : (p,) array_like
+    sensitivity : callable, xi (p,) -> (p, n, n) array, optional
+        Required for ``method="bfgs"``.
+    method : {"bfgs", "nelder-mead"}
+    time_limit : float, > 0
+    target : float
+        Stop as soon as an evaluated point has ``alpha < target`` (default -1e-6: Hurwitz).
+    max_iter : int
+
+    Returns
+    -------
+    BaselineResult
+
+    Raises
+    ------
+    BMICallableError, BMIShapeError, BMINonFiniteError, BMIOptionError
+    """
+    try:
+        target = float(target)
+    except (TypeError, ValueError):
+        raise v.BMIOptionError(f"target must be a finite number (an abscissa), got {target!r}") from None
+    if not np.isfinite(target):
+        raise v.BMIOptionError(f"target must be a finite number (an abscissa), got {target!r}")
+    return _minimize(matrix, xi0, sensitivity, method, time_limit, target, max_iter, spectral_abscissa,
+                     abscissa_and_gradient, "alpha")
+
+
+def _minimize(jacobian, xi0, sensitivity, method, time_limit, target, max_iter, value, value_grad, name) -> BaselineResult:
     t0 = time.perf_counter()
     v.check_callable("jacobian", jacobian)
     xi0 = v.check_xi0(xi0)
@@ -159,13 +234,12 @@ def minimize_spectral_radius(
             raise v.BMIOptionError('method="bfgs" needs sensitivity= (the gradient of rho uses dA/dxi); or use method="nelder-mead"')
         v.check_callable("sensitivity", sensitivity)
     time_limit = v.positive("time_limit", time_limit)
-    target = v.in_range("target", target, 0.0, 1.0)
     max_iter = v.positive_int("max_iter", max_iter)
     A = v.check_jacobian_output(jacobian(xi0.copy()), "xi0")
     v.check_finite("jacobian(xi0)", A)
     n = A.shape[0]
 
-    state = {"best_xi": xi0.copy(), "best_rho": spectral_radius(A), "evals": 1, "why": None}
+    state = {"best_xi": xi0.copy(), "best_rho": value(A), "evals": 1, "why": None}
     history = [BaselineRecord(1, state["best_rho"], time.perf_counter() - t0)]
 
     def note(x, r):
@@ -184,7 +258,7 @@ def minimize_spectral_radius(
         state["evals"] += 1
         if A.shape != (n, n) or not np.all(np.isfinite(A)):
             return np.inf
-        r = spectral_radius(A)
+        r = value(A)
         note(x, r)
         return r
 
@@ -194,7 +268,7 @@ def minimize_spectral_radius(
         if A.shape != (n, n) or not np.all(np.isfinite(A)):
             return np.inf, np.zeros(p)
         S = v.check_sensitivity_output(sensitivity(x.copy()), "xi", n, p)
-        r, g = rho_and_gradient(A, S)
+        r, g = value_grad(A, S)
         note(x, r)
         return r, g
 
@@ -216,9 +290,9 @@ def minimize_spectral_radius(
     status = state["why"]
     elapsed = time.perf_counter() - t0
     if status == "converged":
-        msg = f"rho = {rho:.6g} < target {target:g} after {state['evals']} evaluations ({method})"
+        msg = f"{name} = {rho:.6g} < target {target:g} after {state['evals']} evaluations ({method})"
     elif status == "time_limit":
-        msg = f"time budget of {time_limit:g} s spent after {state['evals']} evaluations; best rho = {rho:.6g} >= target {target:g} ({method})"
+        msg = f"time budget of {time_limit:g} s spent after {state['evals']} evaluations; best {name} = {rho:.6g} >= target {target:g} ({method})"
     else:
-        msg = f"scipy {method} stopped ({scipy_msg}) after {state['evals']} evaluations with best rho = {rho:.6g} >= target {target:g}"
+        msg = f"scipy {method} stopped ({scipy_msg}) after {state['evals']} evaluations with best {name} = {rho:.6g} >= target {target:g}"
     return BaselineResult(state["best_xi"], rho, status, msg, state["evals"], tuple(history), elapsed, target, method)

@@ -29,13 +29,12 @@ from biped_core.poincare import OrbitLinearization, jacobian
 from .algorithm import TuneResult, tune, tune_product
 
 
-#: Initial trust radius of each BMI in xi units. The output-matrix entries are dimensionless with
-#: xi0 entries of 0 or 1, so steps of a few tenths are the natural scale; the generic default
-#: (max(rho, 1) / ||[vec dA/dxi_k]||) is ~1e-4 here because some sensitivities are ~3e4, and the BMI then
-#: stalls at rho ~ 4 (measured on the shipped gait). From the shipped xi0 (rho 3.89) 0.3 diverges (rho up
-#: to 1.8e3, then the conic solver fails in iteration 9), 0.1 converges in five, 0.03 ends infeasible at
-#: rho 1.13 (``bmi-tune --trust-radius R --no-refine --no-proof --no-basin --out DIR/tuned.yaml``).
-DEFAULT_TRUST_RADIUS = 0.1
+#: Initial trust radius of each BMI in xi units: None, the tuner's scale-free default (the length of the
+#: first phase-0 step, lowered only when the true Jacobian disagrees with the linearization). Before
+#: phase 0 it had to be hand-picked here: the sensitivity-scale default (~1e-4, some dA/dxi ~ 3e4)
+#: stalled at rho ~ 4, 0.3 diverged (rho to 1.8e3), 0.1 converged in five, 0.03 ended infeasible at 1.13.
+#: ``bmi-tune --trust-radius R`` still sets it by hand.
+DEFAULT_TRUST_RADIUS = None
 #: Bound on cond(W). With 1e4 the certificate saturates before rho < 1 (measured), 1e6 does not.
 DEFAULT_KAPPA = 1e6
 

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
-                   help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
+                   help="initial trust radius of each BMI, xi units (default: scale-free, from the first phase-0 step)")
     p.add_argument("--method", choices=("paper", "per_step"), default="paper")
     p.add_argument("--k0", type=float, default=900.0)
     p.add_argument("--k1", type=float, default=60.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.linalg as sla
 
@@ -47,7 +49,10 @@ def lyapunov_start(A: np.ndarray, kappa: float, *, rel_margin: float = 1e-2):
     n = A.shape[0]
     gamma = max(spectral_radius(A) * (1.0 + rel_margin), 1e-3)
     for _ in range(200):
-        W = sla.solve_discrete_lyapunov(A / gamma, np.eye(n))
+        with warnings.catch_warnings():
+            # ill-conditioned near gamma ~ rho(A): the result is checked (positive definite, cond) below
+            warnings.simplefilter("ignore", sla.LinAlgWarning)
+            W = sla.solve_discrete_lyapunov(A / gamma, np.eye(n))
         W = 0.5 * (W + W.T)
         ev = np.linalg.eigvalsh(W)
         if ev[0] > 0 and ev[-1] / ev[0] <= kappa / 2.0:
@@ -106,7 +111,9 @@ def lyapunov_start_cyclic(factors, kappa: float, *, rel_margin: float = 1e-2):
         L[i * n:(i + 1) * n, j * n:(j + 1) * n] = F
     g = max(spectral_radius(L) * (1.0 + rel_margin), 1e-3)
     for _ in range(400):
-        X = sla.solve_discrete_lyapunov(L / g, np.eye(m * n))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", sla.LinAlgWarning)  # checked below, as in lyapunov_start
+            X = sla.solve_discrete_lyapunov(L / g, np.eye(m * n))
         blocks = [0.5 * (X[j * n:(j + 1) * n, j * n:(j + 1) * n] + X[j * n:(j + 1) * n, j * n:(j + 1) * n].T) for j in range(m)]
         evs = [np.linalg.eigvalsh(B) for B in blocks]
         lo, hi = min(e[0] for e in evs), max(e[-1] for e in evs)

@@ -1,0 +1,141 @@
+"""Tune the biped from each of the 100 intuitive starts of bench/handover.py with the default options.
+
+    nice -n 10 python bench/intuitive_starts.py --only 0..49 > /tmp/starts_a.log &     # resumable chunks
+    nice -n 10 python bench/intuitive_starts.py --only 50..99 > /tmp/starts_b.log &
+    python bench/intuitive_starts.py --report --json bench/results/intuitive_starts.json
+
+The starts come from :func:`bmi_tuner.intuitive.intuitive_starts` (the generator ``bench/handover.py``
+scans). Each start is tuned by :func:`bmi_tuner.biped.tune_biped` with its defaults (the paper's
+single Lyapunov matrix, target rho < 0.5, at most 10 outer iterations, no hand-chosen trust radius)
+and its outcome written to ``--dir`` as one JSON file per start, so an interrupted run resumes where it
+stopped (finished starts are skipped). ``--report`` aggregates the directory: a table (start, rho(A(xi0)),
+final rho, iterations, status, wall time) and how many reached rho < 0.5, with the time statistics,
+as a JSON document stamped with the commit and the machine. Starts whose decoupling matrix is singular
+along the orbit cannot be tuned at all (no controller exists) and are counted separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_DIR = REPO / "bench" / "results" / "intuitive_starts"
+#: The success criterion of the issue (the paper reached 0.4908).
+RHO_OK = 0.5
+
+
+def parse_range(text: str, total: int) -> list[int]:
+    """``"i..j"`` (inclusive), ``"i"`` or ``"i,j,k"``; empty: all."""
+    if not text:
+        return list(range(total))
+    out = []
+    for part in text.split(","):
+        if ".." in part:
+            a, b = part.split("..")
+            out.extend(range(int(a), int(b) + 1))
+        else:
+            out.append(int(part))
+    bad = [i for i in out if not 0 <= i < total]
+    if bad:
+        raise SystemExit(f"--only: indices {bad} outside 0..{total - 1}")
+    return out
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def tune_all(indices, out_dir: Path) -> None:
+    from biped_core.gait import Gait
+    from biped_core.model import build_model
+    from biped_core.poincare import linearize_orbit
+    from bmi_tuner.algorithm import format_record
+    from bmi_tuner.biped import tune_biped
+    from bmi_tuner.intuitive import intuitive_starts
+
+    starts = intuitive_starts()
+    commit = git_commit()  # the code this process imported (later commits do not change a running process)
+    todo = [i for i in indices if not (out_dir / f"{i:03d}.json").exists()]
+    print(f"{len(indices) - len(todo)} of {len(indices)} starts already done in {out_dir}; tuning {len(todo)}", flush=True)
+    if not todo:
+        return
+    t0 = time.perf_counter()
+    lin = linearize_orbit(build_model(), Gait.load())
+    print(f"orbit linearization: {time.perf_counter() - t0:.1f} s", flush=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for i in todo:
+        label, xi0 = starts[i]
+        t1 = time.perf_counter()
+        rec = {"index": i, "start": label, "commit": commit}
+        try:
+            res = tune_biped(lin, xi0, progress=lambda r: print("   ", format_record(r), flush=True))
+        except (ValueError, np.linalg.LinAlgError) as exc:  # singular decoupling matrix at xi0
+            rec.update(status="not_tunable", reason=str(exc), wall_s=time.perf_counter() - t1)
+        else:
+            rec.update(status=res.result.status, rho_initial=res.rho_initial, rho_final=res.rho_final,
+                       iterations=res.result.iterations, wall_s=res.wall_s, jacobian_s=res.jacobian_s,
+                       message=res.result.message, bmi_statuses=[r.bmi_status for r in res.result.history],
+                       reached=bool(res.rho_final < RHO_OK))
+        (out_dir / f"{i:03d}.json").write_text(json.dumps(rec, indent=1) + "\n")
+        rho = f"{rec.get('rho_initial', float('nan')):.4g} -> {rec.get('rho_final', float('nan')):.4g}"
+        print(f"[{i:3d}] {rec['status']:>12s}  rho {rho}  {rec.get('iterations', 0)} it  {rec['wall_s']:.0f} s  {label}", flush=True)
+
+
+def report(out_dir: Path, total: int, json_path: str | None) -> None:
+    recs = [json.loads(p.read_text()) for p in sorted(out_dir.glob("*.json"))]
+    tunable = [r for r in recs if r["status"] != "not_tunable"]
+    ok = [r for r in tunable if r.get("reached")]
+    walls = np.array([r["wall_s"] for r in tunable]) if tunable else np.zeros(0)
+    print(f"{'#':>3s} {'rho0':>8s} {'rho':>8s} {'it':>3s} {'status':>12s} {'wall s':>7s}  start")
+    for r in recs:
+        print(f"{r['index']:3d} {r.get('rho_initial', float('nan')):8.4g} {r.get('rho_final', float('nan')):8.4g} "
+              f"{r.get('iterations', 0):3d} {r['status']:>12s} {r['wall_s']:7.0f}  {r['start']}")
+    print(f"\nfinished {len(recs)} of {total} starts ({len(recs) - len(tunable)} not tunable: singular decoupling matrix); "
+          f"rho < {RHO_OK:g} reached from {len(ok)} of {len(tunable)} tunable finished starts")
+    if len(walls):
+        print(f"wall time per start: median {np.median(walls):.0f} s, max {walls.max():.0f} s, total {walls.sum():.0f} s "
+              f"(shared 2-core machine, under load)")
+    if json_path:
+        doc = {"benchmark": "intuitive_starts", "commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
+               "load_avg_at_report": os.getloadavg(), "rho_ok": RHO_OK, "total_starts": total, "finished": len(recs),
+               "not_tunable": len(recs) - len(tunable), "reached": len(ok), "tunable_finished": len(tunable),
+               "wall_s_median": float(np.median(walls)) if len(walls) else None,
+               "wall_s_max": float(walls.max()) if len(walls) else None, "rows": recs,
+               "commits_of_rows": sorted({r.get("commit", "unknown") for r in recs})}
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"bench/intuitive_starts.py: wrote {path}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/intuitive_starts.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", default="", help="indices to tune, e.g. 0..49 or 3,7 (default: all 100)")
+    ap.add_argument("--dir", type=Path, default=DEFAULT_DIR, help="one JSON per start (resumable)")
+    ap.add_argument("--report", action="store_true", help="aggregate --dir into a table (and --json) instead of tuning")
+    ap.add_argument("--json", default=None, help="with --report: write the aggregate here")
+    args = ap.parse_args(argv)
+    from bmi_tuner.intuitive import HUMAN_KINDS, PROSTHESIS_KINDS
+
+    total = len(HUMAN_KINDS) ** 2 * len(PROSTHESIS_KINDS) ** 2
+    if args.report:
+        report(args.dir, total, args.json)
+    else:
+        tune_all(parse_range(args.only, total), args.dir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
