@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
-                   help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
+                   help="initial trust radius of each BMI, xi units (default: scale-free, from the first phase-0 step)")
     p.add_argument("--method", choices=("paper", "per_step"), default="paper",
                    help="paper: the paper's BMI, one Lyapunov matrix for the two-step map (default); per_step: one per step (extension)")
     p.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain of both controllers, 1/s^2 ({DEFAULT_K0:g})")
