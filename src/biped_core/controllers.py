@@ -19,6 +19,7 @@ from typing import Protocol, Union
 import numpy as np
 
 from .errors import ParameterError
+from .gains import bernstein
 from .layout import HUMAN, PROSTHESIS, Stance, Subsystem
 from .measurements import HumanMeasurement, ProsthesisMeasurement
 
@@ -176,6 +177,18 @@ class OutputZeroingController:
     [H_i Hhat_i], the law is unchanged when [H_i Hhat_i] is replaced by S [H_i Hhat_i] for an invertible
     3x3 S: 9 of each 39-entry block are a gauge freedom (:data:`N_GAUGE`).
 
+    Phase-scheduled outputs (``gains.output_degree`` D > 0, an extension beyond the paper): L_i = [H_i
+    Hhat_i] is a Bezier polynomial L_i(s) in s = (theta - theta_start) / (theta_end - theta_start)
+    (:mod:`biped_core.gains`). Then y_i = L_i(theta) e_i and, differentiating the product,
+
+        dy_i = L_i(theta) de_i + (dL_i/dtheta) dtheta e_i,
+
+    which is what the law feeds back. The input enters ddy_i through L_i dde_i (the other terms of ddy_i
+    carry e_i or de_i, and the one through ddtheta carries e_i), so the decoupling matrix on the orbit,
+    where e_i = 0, is still exactly D_i = L_i(theta) Gamma_i(theta). Outside [0, 1] (theta a little
+    beyond the phase's range after an early or late impact) L_i(s) is the polynomial extrapolated.
+    D = 0 runs the paper's law with unchanged arithmetic.
+
     Parameters
     ----------
     subsystem : Subsystem
@@ -204,15 +217,32 @@ class OutputZeroingController:
         self.decoupling = decoupling
         self._q_idx = list(subsystem.q_idx)
         self._u_idx = list(subsystem.u_idx)
+        self.degree = int(getattr(gains, "output_degree", 0))
         self._L = {}
-        self._kL = {}
+        self._coeffs = {}
+        self._phase_range = {}
         self._orbit = {}
         for stance in (Stance.RIGHT, Stance.LEFT):
             sg = gains.for_stance(stance)
-            L = np.hstack([sg.H, sg.H_imu]) if subsystem is PROSTHESIS else np.asarray(sg.H)
-            self._L[stance] = L
-            self._check_invertible(stance, L)
+            pf = gait.phases[stance]
+            self._phase_range[stance] = (pf.theta_start, pf.theta_end - pf.theta_start)
+            if self.degree == 0:
+                L = np.hstack([sg.H, sg.H_imu]) if subsystem is PROSTHESIS else np.asarray(sg.H)
+                self._L[stance] = L
+            else:
+                self._coeffs[stance] = sg.output_coefficients()  # (D + 1, 3, n_e)
+            self._check_invertible(stance)
             self._orbit[stance] = self._orbit_splines(stance)
+
+    def output_matrix(self, stance, theta: float) -> tuple[np.ndarray, np.ndarray]:
+        """L_i(theta) = [H_i Hhat_i](theta) (3, n_e) and dL_i/dtheta (3, n_e), 1/rad (zero for D = 0)."""
+        stance = Stance(stance)
+        if self.degree == 0:
+            return self._L[stance], np.zeros_like(self._L[stance])
+        th0, span = self._phase_range[stance]
+        w, dw = bernstein(self.degree, (theta - th0) / span)
+        C = self._coeffs[stance]
+        return np.tensordot(w, C, axes=1), np.tensordot(dw, C, axes=1) / span
 
     def _orbit_splines(self, stance):
         """Two splines evaluated once per call (same knots: the gait's theta nodes, quintic):
@@ -237,11 +267,11 @@ class OutputZeroingController:
         rate = BSpline(ref.t, np.hstack(cols), ref.k, extrapolate=ref.extrapolate).derivative(1)
         return value, rate, n_err, self.subsystem.nq
 
-    def _check_invertible(self, stance, L):
+    def _check_invertible(self, stance):
         pf = self.gait.phases[stance]
         worst = 0.0
         for th in np.linspace(pf.theta_start, pf.theta_end, N_DECOUPLING_CHECK):
-            D = L @ self.decoupling.gamma(self.subsystem, stance, th)
+            D = self.output_matrix(stance, th)[0] @ self.decoupling.gamma(self.subsystem, stance, th)
             sv = np.linalg.svd(D, compute_uv=False)
             cond = np.inf if sv[-1] == 0 else sv[0] / sv[-1]
             if not np.isfinite(cond) or cond > MAX_DECOUPLING_CONDITION:
@@ -253,14 +283,21 @@ class OutputZeroingController:
             worst = max(worst, cond)
         return worst
 
-    def command(self, meas: Measurement) -> np.ndarray:
-        check_measurement(self.subsystem, meas)
+    def _errors(self, meas):
+        """(stance, theta, dtheta, e, de) of a measurement and the stacked orbit values (None if the
+        orbit functions have different knots: then they are evaluated one by one)."""
         ph = meas.phase
         stance = ph.stance
         th, dth = ph.theta, ph.dtheta
         orbit = self._orbit[stance]
         if orbit is None:
-            return self._command_by_parts(meas, stance, th, dth)
+            pf = self.gait.phases[stance]
+            e = meas.q - pf.q_d(th)[self._q_idx]
+            de = meas.dq - pf.q_d(th, 1)[self._q_idx] * dth
+            if self.subsystem is PROSTHESIS:
+                e = np.concatenate([e, meas.psi - pf.psi_d(th)])
+                de = np.concatenate([de, meas.dpsi - pf.psi_d(th, 1) * dth])
+            return stance, th, dth, e, de, None
         value, rate, n_err, nq = orbit
         val = value(th)
         e = np.empty(n_err)
@@ -272,11 +309,33 @@ class OutputZeroingController:
             de[nq:] = meas.dpsi
         e -= val[:n_err]
         de -= rate(th) * dth
-        nu = self.subsystem.nu
-        L = self._L[stance]
+        return stance, th, dth, e, de, val
+
+    def outputs(self, meas) -> tuple[np.ndarray, np.ndarray]:
+        """y_i = L_i(theta) e_i and dy_i = L_i de_i + (dL_i/dtheta) dtheta e_i, rad and rad/s, (3,) each."""
+        check_measurement(self.subsystem, meas)
+        stance, th, dth, e, de, _ = self._errors(meas)
+        L, dL = self.output_matrix(stance, th)
+        return L @ e, L @ de + dth * (dL @ e)
+
+    def _feedback(self, stance, th, dth, e, de):
+        """(L_i(theta), k0 y + k1 dy) with dy = L de + (dL/dtheta) dtheta e (the product rule on y = L e)."""
         g = self.gains
+        if self.degree == 0:
+            L = self._L[stance]
+            return L, L @ (g.k0 * e + g.k1 * de)
+        L, dL = self.output_matrix(stance, th)
+        return L, L @ (g.k0 * e + g.k1 * de) + (g.k1 * dth) * (dL @ e)
+
+    def command(self, meas: Measurement) -> np.ndarray:
+        check_measurement(self.subsystem, meas)
+        stance, th, dth, e, de, val = self._errors(meas)
+        if val is None:
+            return self._command_by_parts(meas, stance, th, dth)
+        nu = self.subsystem.nu
+        n_err = e.size
+        L, v = self._feedback(stance, th, dth, e, de)
         D = L @ val[n_err + nu :].reshape(n_err, nu)
-        v = L @ (g.k0 * e + g.k1 * de)
         return val[n_err : n_err + nu] - np.linalg.solve(D, v)
 
     def _command_by_parts(self, meas, stance, th, dth) -> np.ndarray:
@@ -289,10 +348,8 @@ class OutputZeroingController:
         if self.subsystem is PROSTHESIS:
             e = np.concatenate([e, meas.psi - pf.psi_d(th)])
             de = np.concatenate([de, meas.dpsi - pf.psi_d(th, 1) * dth])
-        L = self._L[stance]
-        g = self.gains
+        L, v = self._feedback(stance, th, dth, e, de)
         D = L @ self.decoupling.gamma(self.subsystem, stance, th)
-        v = L @ (g.k0 * e + g.k1 * de)
         return pf.u_d(th)[self._u_idx] - np.linalg.solve(D, v)
 
 

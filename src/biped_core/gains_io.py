@@ -15,6 +15,10 @@ Format (the ``/node: ros__parameters:`` form loaded by ``--ros-args --params-fil
         right_stance.H_imu: [...]    # 3x4 row-major
 
 Nested keys (``right_stance: {H: [...]}``) are accepted too, as ROS accepts them.
+
+Phase-scheduled gains (:mod:`biped_core.gains`) add ``output_degree: D`` (an integer; absent means 0)
+and their matrices hold the D + 1 Bezier coefficient matrices one after the other, each row-major
+(``right_stance.H``: (D + 1) * 18 values for the human).
 """
 
 from __future__ import annotations
@@ -82,6 +86,8 @@ def write_gains_yaml(path: str | Path, human: LocalGains, prosthesis: LocalGains
         for key, value in gains.to_parameters().items():
             if isinstance(value, list):
                 lines.append(f"    {key}: [{', '.join(repr(float(v)) for v in value)}]")
+            elif key == "output_degree":  # an integer ROS parameter
+                lines.append(f"    {key}: {int(value)}")
             else:
                 lines.append(f"    {key}: {float(value)!r}")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -24,6 +24,17 @@ together with Phi by the same fixed-step RK4 scheme on a uniform grid; dA/dxi is
 derivative of the computed A (checked against central differences in xi). The orbit quantities
 (A_f, B_f, the error Jacobians, Gamma) are smooth in t and are evaluated on a coarser grid and
 interpolated with quintic splines to the RK4 grid.
+
+Phase-scheduled outputs (output degree D > 0, :mod:`biped_core.gains`): L_i(s) = sum_j B_j(s) L_i^(j)
+with s = (theta - theta_0) / Delta the normalized phase. On O, e_i = de_i = 0 kills every derivative
+of L_i(theta(x)), and the product-rule term of dy_i = L_i de_i + L_i' theta_dot e_i contributes
+k1 L_i'(theta) theta_dot C_e, so with M_i = L_i K_i + c L_s,i C_e (c = k1 theta_dot / Delta, L_s = dL/ds)
+
+    du_i/dx = u_i*'(theta) theta_x - D_i^-1 M_i,   D_i = L_i(theta) Gamma_i,
+    d(du_i/dx)/dL^(j)_ab = -D_i^-1 e_a (B_j (K_i - Gamma_i D_i^-1 M_i) + c B_j' C_e)_b,
+
+again rank one; D = 0 (B_0 = 1, B_0' = 0) is the formula above, and is computed by the same code as
+before the extension (bit for bit).
 """
 
 from __future__ import annotations
@@ -36,7 +47,7 @@ from scipy.interpolate import make_interp_spline
 
 from .controllers import OrbitDecoupling, error_jacobian_q, orbit_decoupling
 from .dynamics import stance_acceleration, stance_jacobians
-from .gains import N_XI, N_XI_PER_STANCE, LocalGains, xi_from_gains
+from .gains import N_XI, N_XI_PER_STANCE, LocalGains, bernstein, degree_of_xi, xi_from_gains
 from .gait import Gait
 from .gait_design import solve_step
 from .impact import guard_gradient, impact_jacobian
@@ -65,9 +76,22 @@ XI_INDEX = _xi_index_map()
 
 
 def split_xi(xi: np.ndarray) -> dict:
-    """L_i = [H_i Hhat_i] for both subsystems and stances from xi (78,)."""
+    """L_i = [H_i Hhat_i] for both subsystems and stances from xi (78,): ``{(name, stance): (3, n_e)}``.
+
+    For xi of output degree D > 0 ((D + 1) * 78,), the Bezier coefficients ``(D + 1, 3, n_e)``.
+    """
     xi = np.asarray(xi, dtype=float)
-    return {key: xi[idx] for key, idx in XI_INDEX.items()}
+    degree = degree_of_xi(xi)
+    if degree == 0:
+        return {key: xi[idx] for key, idx in XI_INDEX.items()}
+    coeff = xi.reshape(degree + 1, N_XI)
+    return {key: coeff[:, idx] for key, idx in XI_INDEX.items()}
+
+
+def xi_index(degree: int, subsystem_name: str, stance) -> np.ndarray:
+    """Positions in xi of degree D of the (D + 1, 3, n_e) coefficients of L_i for one stance."""
+    base = XI_INDEX[(subsystem_name, Stance(stance))]
+    return np.arange(degree + 1)[:, None, None] * N_XI + base[None]
 
 
 @dataclass
@@ -89,6 +113,11 @@ class PhaseLinearization:
         I - f^- s_x / (s_x f^-).
     reset : (18, 18)
         Jacobian of the impact map at the pre-impact state.
+    theta, dtheta : (G,) arrays
+        Phase variable (rad) and its rate (rad/s) along the orbit (for phase-scheduled outputs).
+    theta_range : (float, float)
+        (theta_start, theta_end) of the stance phase, rad: the normalization s = (theta - theta_start) /
+        (theta_end - theta_start) of the Bezier output matrices.
     """
 
     stance: Stance
@@ -105,6 +134,9 @@ class PhaseLinearization:
     reset: np.ndarray
     x_minus: np.ndarray
     f_minus: np.ndarray
+    theta: np.ndarray | None = None
+    dtheta: np.ndarray | None = None
+    theta_range: tuple = (0.0, 1.0)
 
 
 def _orbit_point_data(model, ws, gait, dec: OrbitDecoupling, stance, x, u):
@@ -114,7 +146,7 @@ def _orbit_point_data(model, ws, gait, dec: OrbitDecoupling, stance, x, u):
     th, dth, th_q = phase(model, ws, x, stance)
     dth_q = phase_hessian_term(model, ws, x, stance)
     th_x = np.concatenate([th_q, np.zeros(NQ)])
-    out = {"A_f": A_f, "B_f": B_f, "utheta": {}, "C_e": {}, "C_de": {}, "gamma": {}}
+    out = {"A_f": A_f, "B_f": B_f, "utheta": {}, "C_e": {}, "C_de": {}, "gamma": {}, "theta": th, "dtheta": dth}
     dq = x[NQ:]
     psi_q = thigh_angle_jacobian(model, ws, x[:NQ])
     # d(dpsi)/dq at fixed dq: central differences of the analytic Jacobian (error ~1e-12, see phase_hessian_term)
@@ -205,6 +237,9 @@ def linearize_orbit(model: BipedModel, gait: Gait, *, n_steps: int = 1000, n_coa
             reset=impact_jacobian(model, ws, x_minus, stance),
             x_minus=x_minus,
             f_minus=f_minus,
+            theta=interp([p["theta"] for p in pts]),
+            dtheta=interp([p["dtheta"] for p in pts]),
+            theta_range=(gait.phases[stance].theta_start, gait.phases[stance].theta_end),
         )
     return OrbitLinearization(gait, phases, n_steps, time.perf_counter() - t0, dec)
 
@@ -282,6 +317,87 @@ def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
     return Phi, S
 
 
+def _closed_loop_scheduled(ph: PhaseLinearization, C: dict, k0: dict, k1: dict, with_sens: bool):
+    """:func:`_closed_loop` for Bezier output matrices, coefficients ``C[name]`` (D + 1, 3, n_e).
+
+    Returns A_cl (G, 18, 18) and per subsystem (BD, R0, R1, w, dw): the factor of parameter (j, a, b) is
+    -BD[:, :, a] (w_j R0 + dw_j R1)[:, b, :] (see the module docstring).
+    """
+    A = ph.A_f.copy()
+    th0, th1 = ph.theta_range
+    span = th1 - th0
+    factors = {}
+    for sub in SUBSYSTEMS:
+        Ci = C[sub.name]
+        degree = Ci.shape[0] - 1
+        w, dw = bernstein(degree, (ph.theta - th0) / span)  # (G, D + 1)
+        Lg = np.einsum("gj,jan->gan", w, Ci)
+        Ls = np.einsum("gj,jan->gan", dw, Ci)
+        c = k1[sub.name] * ph.dtheta / span  # (G,): k1 theta_dot ds/dtheta
+        Ce = ph.C_e[sub.name]
+        K = k0[sub.name] * Ce + k1[sub.name] * ph.C_de[sub.name]
+        G = ph.gamma[sub.name]
+        Dinv = np.linalg.inv(np.einsum("gan,gnc->gac", Lg, G))
+        M = np.einsum("gan,gnj->gaj", Lg, K) + c[:, None, None] * np.einsum("gan,gnj->gaj", Ls, Ce)
+        W = np.einsum("gab,gbj->gaj", Dinv, M)
+        Bi = ph.B_f[:, :, list(sub.u_idx)]
+        A += np.einsum("gia,gaj->gij", Bi, ph.utheta[sub.name] - W)
+        if with_sens:
+            BD = np.einsum("gia,gab->gib", Bi, Dinv)
+            R0 = K - np.einsum("gnc,gcj->gnj", G, W)
+            R1 = c[:, None, None] * Ce
+            factors[sub.name] = (BD, R0, R1, w, dw)
+    return A, factors
+
+
+def _flow_scheduled(ph: PhaseLinearization, C: dict, k0, k1, with_sens: bool):
+    """:func:`_flow` for Bezier output matrices. S is ordered per subsystem (HUMAN, PROSTHESIS) as
+    (j, a, b) row-major; the sensitivities are stored transposed, (18, n_par, 18), so that each RK4
+    stage is one matrix product A @ S."""
+    A, fac = _closed_loop_scheduled(ph, C, k0, k1, with_sens)
+    n = ph.n_steps
+    h = ph.period / n
+    Phi = np.eye(NX)
+    if not with_sens:
+        for j in range(n):
+            A0, A1, A2 = A[2 * j], A[2 * j + 1], A[2 * j + 2]
+            k1_ = A0 @ Phi
+            k2_ = A1 @ (Phi + 0.5 * h * k1_)
+            k3_ = A1 @ (Phi + 0.5 * h * k2_)
+            k4_ = A2 @ (Phi + h * k3_)
+            Phi = Phi + (h / 6.0) * (k1_ + 2 * k2_ + 2 * k3_ + k4_)
+        return Phi, None
+    n_par = sum(C[s.name].size for s in SUBSYSTEMS)
+    S = np.zeros((NX, n_par * NX))
+
+    def forcing(g, P):
+        """(dA_cl/dxi_k) P for every k at grid point g, in the transposed layout (18, n_par * 18)."""
+        blocks = []
+        for sub in SUBSYSTEMS:
+            BD, R0, R1, w, dw = fac[sub.name]
+            RP = w[g][:, None, None] * (R0[g] @ P)[None] + dw[g][:, None, None] * (R1[g] @ P)[None]  # (D+1, n_e, 18)
+            blocks.append(-np.einsum("ia,jbk->ijabk", BD[g], RP).reshape(NX, -1))
+        return np.concatenate(blocks, axis=1)
+
+    for j in range(n):
+        g0, g1, g2 = 2 * j, 2 * j + 1, 2 * j + 2
+        A0, A1, A2 = A[g0], A[g1], A[g2]
+        k1p = A0 @ Phi
+        k1s = A0 @ S + forcing(g0, Phi)
+        P2, S2 = Phi + 0.5 * h * k1p, S + 0.5 * h * k1s
+        k2p = A1 @ P2
+        k2s = A1 @ S2 + forcing(g1, P2)
+        P3, S3 = Phi + 0.5 * h * k2p, S + 0.5 * h * k2s
+        k3p = A1 @ P3
+        k3s = A1 @ S3 + forcing(g1, P3)
+        P4, S4 = Phi + h * k3p, S + h * k3s
+        k4p = A2 @ P4
+        k4s = A2 @ S4 + forcing(g2, P4)
+        Phi = Phi + (h / 6.0) * (k1p + 2 * k2p + 2 * k3p + k4p)
+        S = S + (h / 6.0) * (k1s + 2 * k2s + 2 * k3s + k4s)
+    return Phi, S.reshape(NX, n_par, NX).transpose(1, 0, 2)
+
+
 def _gain_dicts(k0, k1):
     k0 = {s.name: float(k0) for s in SUBSYSTEMS} if np.isscalar(k0) else k0
     k1 = {s.name: float(k1) for s in SUBSYSTEMS} if np.isscalar(k1) else k1
@@ -302,10 +418,10 @@ class JacobianResult:
     basis : (18, 17) array
     step_maps : dict
         ``{Stance.RIGHT: D_R S_R Phi_R, Stance.LEFT: D_L S_L Phi_L}``: A = step_maps[LEFT] @ step_maps[RIGHT].
-    dA : (78, 18, 18) array or None
-        dA/dxi_k (with ``sensitivity=True``).
+    dA : (p, 18, 18) array or None
+        dA/dxi_k (with ``sensitivity=True``); p = len(xi) = (D + 1) * 78.
     step_sensitivities : dict or None
-        ``{stance: (78, 18, 18)}``: d step_maps[stance] / dxi_k (zero for the other stance's entries).
+        ``{stance: (p, 18, 18)}``: d step_maps[stance] / dxi_k (zero for the other stance's entries).
     wall_s : float
     """
 
@@ -342,24 +458,29 @@ def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=900.0, k1=60.0, sens
     Parameters
     ----------
     lin : OrbitLinearization
-    xi : (78,) array
-        Output-matrix parameters (:func:`biped_core.gains.xi_from_gains` order).
+    xi : (78,) or ((D + 1) * 78,) array
+        Output-matrix parameters (:func:`biped_core.gains.xi_from_gains` order); the length gives the
+        output degree D (Bezier output matrices in the phase for D > 0).
     k0, k1 : float or dict
         PD gains of the output dynamics (per subsystem name if a dict).
     sensitivity : bool
-        Also compute dA/dxi (78, 18, 18).
+        Also compute dA/dxi (len(xi), 18, 18).
     """
     t0 = time.perf_counter()
     xi = np.asarray(xi, dtype=float)
-    if xi.shape != (N_XI,):
-        raise ValueError(f"xi must have shape ({N_XI},), got {xi.shape}")
+    if xi.ndim != 1 or xi.size == 0 or xi.size % N_XI:
+        raise ValueError(f"xi must have shape ((D + 1) * {N_XI},) for an output degree D >= 0, got {xi.shape}")
+    degree = degree_of_xi(xi)
+    if degree > 0 and lin.phases[Stance.RIGHT].theta is None:
+        raise ValueError("this OrbitLinearization has no theta(t) along the orbit; rebuild it with linearize_orbit")
     k0d, k1d = _gain_dicts(k0, k1)
     Ls = split_xi(xi)
+    flow = _flow if degree == 0 else _flow_scheduled
     maps, sens = {}, {}
     for stance in (Stance.RIGHT, Stance.LEFT):
         ph = lin.phases[stance]
         L = {s.name: Ls[(s.name, stance)] for s in SUBSYSTEMS}
-        Phi, S = _flow(ph, L, k0d, k1d, sensitivity)
+        Phi, S = flow(ph, L, k0d, k1d, sensitivity)
         DS = ph.reset @ ph.saltation
         maps[stance] = DS @ Phi
         if sensitivity:
@@ -368,11 +489,11 @@ def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=900.0, k1=60.0, sens
     dA = None
     step_sens = None
     if sensitivity:
-        dA = np.zeros((N_XI, NX, NX))
-        step_sens = {st: np.zeros((N_XI, NX, NX)) for st in (Stance.RIGHT, Stance.LEFT)}
+        dA = np.zeros((xi.size, NX, NX))
+        step_sens = {st: np.zeros((xi.size, NX, NX)) for st in (Stance.RIGHT, Stance.LEFT)}
         for stance in (Stance.RIGHT, Stance.LEFT):
-            # order of S: human L (3 x n_e1) row-major, then prosthesis L (3 x n_e2) row-major
-            idx = np.concatenate([XI_INDEX[(s.name, stance)].ravel() for s in SUBSYSTEMS])
+            # order of S: human L ((D + 1) x 3 x n_e1) row-major, then prosthesis L ((D + 1) x 3 x n_e2)
+            idx = np.concatenate([xi_index(degree, s.name, stance).ravel() for s in SUBSYSTEMS])
             step_sens[stance][idx] = sens[stance]
             if stance is Stance.RIGHT:
                 dA[idx] = np.einsum("ij,kjl->kil", maps[Stance.LEFT], sens[stance])
@@ -383,5 +504,5 @@ def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=900.0, k1=60.0, sens
 
 
 def xi_of(human: LocalGains, prosthesis: LocalGains) -> np.ndarray:
-    """Convenience: xi (78,) from the two controllers' gains."""
+    """Convenience: xi ((D + 1) * 78,) from the two controllers' gains."""
     return xi_from_gains(human, prosthesis)

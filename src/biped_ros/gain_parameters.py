@@ -3,9 +3,13 @@
 Protocol (both controller nodes):
 
 1. The gains are declared as parameters named as :meth:`biped_core.gains.LocalGains.to_parameters`
-   (``k0``, ``k1``, ``right_stance.H``, ``left_stance.H`` and, for the prosthesis, ``right_stance.H_imu``,
-   ``left_stance.H_imu``; flat row-major double arrays), with descriptors (type, description, shape,
-   bounds). Their initial values come from ``--ros-args --params-file FILE`` or the defaults.
+   (``k0``, ``k1``, the integer ``output_degree`` D, ``right_stance.H``, ``left_stance.H`` and, for the
+   prosthesis, ``right_stance.H_imu``, ``left_stance.H_imu``; flat double arrays holding the D + 1 Bezier
+   coefficient matrices of the phase-scheduled outputs one after the other, each row-major -- for
+   D = 0 just the row-major matrix), with descriptors (type, description, shape, bounds). Their
+   initial values come from ``--ros-args --params-file FILE`` or the defaults. A change of
+   ``output_degree`` changes the length of every matrix, so it is accepted only together with all of
+   them in one atomic request (``biped-set-gains`` sends such a file atomically by itself).
 2. A set request is checked by the on-set callback *without side effects*: the requested values are
    merged into the staged (or active) gain set, :class:`~biped_core.gains.LocalGains` checks shapes,
    finiteness and bounds, the controller-provided hook (``validate(gains)``, by default
@@ -31,7 +35,7 @@ import numpy as np
 
 from biped_core.controllers import LocalController
 from biped_core.errors import ParameterError
-from biped_core.gains import H_ENTRY_BOUND, K0_BOUNDS, K1_BOUNDS, LocalGains
+from biped_core.gains import H_ENTRY_BOUND, K0_BOUNDS, K1_BOUNDS, MAX_OUTPUT_DEGREE, LocalGains
 from biped_core.layout import IMU_ANGLE_NAMES, N_PSI, Subsystem
 from biped_core.measurements import PhaseMeasurement
 
@@ -40,9 +44,24 @@ from .stamps import seconds
 
 def parameter_descriptors(subsystem: Subsystem) -> dict:
     """``{name: rcl_interfaces/ParameterDescriptor}`` of the gain parameters of ``subsystem``."""
-    from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-    out = {}
+    out = {
+        "output_degree": ParameterDescriptor(
+            name="output_degree",
+            type=ParameterType.PARAMETER_INTEGER,
+            description=(
+                "Bezier degree D of the output matrices in the normalized phase s = (theta - theta_start) / "
+                "(theta_end - theta_start) of each stance phase (0: constant matrices, the paper's law); "
+                "each matrix parameter then holds D + 1 coefficient matrices; applied at the next impact"
+            ),
+            additional_constraints=(
+                f"integer in [0, {MAX_OUTPUT_DEGREE}]; change it only in one atomic request together with "
+                "every matrix parameter (biped-set-gains sends a file with output_degree atomically)"
+            ),
+            integer_range=[IntegerRange(from_value=0, to_value=MAX_OUTPUT_DEGREE, step=1)],
+        )
+    }
     for name, (lo, hi), unit, what in (
         ("k0", K0_BOUNDS, "1/s^2", "stiffness"),
         ("k1", K1_BOUNDS, "1/s", "damping"),
@@ -64,8 +83,9 @@ def parameter_descriptors(subsystem: Subsystem) -> dict:
                 f"y = H (q_i - q_d(theta)), rad per rad; applied at the next impact"
             ),
             additional_constraints=(
-                f"{subsystem.nu}x{subsystem.nq} row-major ({subsystem.nu * subsystem.nq} values; columns {cols}), "
-                f"finite, |entry| <= {H_ENTRY_BOUND:g}"
+                f"{subsystem.nu}x{subsystem.nq} row-major ({subsystem.nu * subsystem.nq} values; columns {cols}); "
+                f"with output_degree D > 0, D + 1 such matrices one after the other (Bezier coefficients "
+                f"j = 0..D); finite, |entry| <= {H_ENTRY_BOUND:g}"
             ),
         )
         if subsystem.name == "prosthesis":
@@ -78,7 +98,8 @@ def parameter_descriptors(subsystem: Subsystem) -> dict:
                 ),
                 additional_constraints=(
                     f"{subsystem.nu}x{N_PSI} row-major ({subsystem.nu * N_PSI} values; columns "
-                    f"{', '.join(IMU_ANGLE_NAMES)}), finite, |entry| <= {H_ENTRY_BOUND:g}"
+                    f"{', '.join(IMU_ANGLE_NAMES)}); with output_degree D > 0, D + 1 such matrices one after "
+                    f"the other; finite, |entry| <= {H_ENTRY_BOUND:g}"
                 ),
             )
     return out
@@ -94,6 +115,8 @@ def describe_changes(old: LocalGains, new: LocalGains) -> str:
             continue
         if va.ndim == 0:
             parts.append(f"{name} {float(va):g} -> {float(vb):g}")
+        elif va.shape != vb.shape:  # a change of output_degree
+            parts.append(f"{name} ({va.size} -> {vb.size} values)")
         else:
             parts.append(f"{name} (max |change| {np.abs(vb - va).max():.3g})")
     return ", ".join(parts) if parts else "no change"
@@ -161,10 +184,9 @@ class GainParameters:
             try:
                 node.declare_parameter(name, values[name], descriptors[name])
             except InvalidParameterTypeException as err:
-                raise ParameterError(
-                    f"parameter {name!r} of {node.get_name()} has the wrong type ({err}); "
-                    "gains are doubles: write 900.0, not 900, and [1.0, 0.0, ...] for matrices"
-                ) from None
+                what = ("output_degree is an integer: write 3, not 3.0" if name == "output_degree" else
+                        "gains are doubles: write 900.0, not 900, and [1.0, 0.0, ...] for matrices")
+                raise ParameterError(f"parameter {name!r} of {node.get_name()} has the wrong type ({err}); {what}") from None
             except InvalidParameterValueException as err:
                 raise ParameterError(f"parameter {name!r} of {node.get_name()}: {err}") from None
         initial = {name: node.get_parameter(name).value for name in self.names}
@@ -205,6 +227,10 @@ class GainParameters:
             controller = self._build(candidate)
         except ParameterError as err:
             reason = str(err)
+            base = self.staged if self.staged is not None else self.active
+            if "output_degree" in changes and changes["output_degree"] != base.output_degree:
+                reason += ("; a change of output_degree must come with every matrix parameter of the new degree "
+                           "in one atomic request (set_parameters_atomically, or biped-set-gains NODE FILE)")
         except Exception as err:  # noqa: BLE001 - a failing check must reject the set, not crash the node
             reason = f"{type(err).__name__}: {err}"
         else:

@@ -152,7 +152,7 @@ def _controller_types(subsystem) -> dict[str, type]:
 
     types: dict[str, type] = {name: ptype for name, (ptype, _d, _doc) in SETTINGS.items()}
     for name in LocalGains.parameter_names(subsystem.name):
-        types[name] = float if name in ("k0", "k1") else list
+        types[name] = float if name in ("k0", "k1") else int if name == "output_degree" else list
     types["use_sim_time"] = bool
     return types
 

@@ -1,5 +1,9 @@
 """The iterative BMI tuner applied to the biped: xi in R^78 of the decentralized controllers.
 
+With ``output_degree`` D > 0 (phase-scheduled output matrices, :mod:`biped_core.gains`) xi has
+(D + 1) * 78 entries (312 for D = 3); the default start is xi0 elevated to degree D (the same constant
+law), so the tuner starts from the paper's rho(A(xi0)) and uses the extra freedom where it helps.
+
 The generic :func:`bmi_tuner.tune` only sees a parameterized Jacobian. Here it is the 17x17 restriction
 of the two-step Poincaré map Jacobian to the section (:mod:`biped_core.poincare`), expressed in
 *balanced* coordinates: a fixed diagonal similarity T (from ``scipy.linalg.matrix_balance`` of A(xi0))
@@ -22,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import matrix_balance
 
-from biped_core.gains import N_XI, gains_from_xi, initial_gains, xi_from_gains
+from biped_core.gains import check_degree, elevate_xi, gains_from_xi, initial_gains, xi_from_gains
 from biped_core.layout import MIRROR_X, Stance
 from biped_core.poincare import OrbitLinearization, jacobian
 
@@ -103,7 +107,7 @@ class BipedJacobian:
         return self._bal(self._raw(xi)["A"])
 
     def dA(self, xi) -> np.ndarray:
-        """(78, 17, 17) its sensitivity."""
+        """(p, 17, 17) its sensitivity (p = len(xi))."""
         return self._bal(self._raw(xi)["dA"])
 
     def spectral_radius(self, xi) -> float:
@@ -130,7 +134,8 @@ class BipedTuning:
     ----------
     result : TuneResult
         The generic tuner's result (``spectral_radius`` of the true A(xi)).
-    xi0, xi : (78,) arrays
+    xi0, xi : (p,) arrays
+        p = (output_degree + 1) * 78.
     rho_initial, rho_final : float
     human, prosthesis : LocalGains
         The tuned gains (k0, k1 unchanged).
@@ -139,6 +144,8 @@ class BipedTuning:
         Whole tuning: sensitivities + every BMI.
     jacobian_s : float
         Part of it spent computing A and dA.
+    output_degree : int
+        Bezier degree of the output matrices (0: the paper's 78 parameters).
     """
 
     result: TuneResult
@@ -151,6 +158,7 @@ class BipedTuning:
     method: str
     wall_s: float
     jacobian_s: float
+    output_degree: int = 0
 
 
 def tune_biped(
@@ -165,6 +173,7 @@ def tune_biped(
     target: float = 0.5,
     progress=None,
     verbose: bool | int = False,
+    output_degree: int = 0,
     **tune_options,
 ) -> BipedTuning:
     """Run the iterative BMI on the biped from xi0 (default: :func:`biped_core.gains.initial_gains`).
@@ -176,13 +185,18 @@ def tune_biped(
     method : {"paper", "per_step"}
     target : float
         Stop when rho(A(xi)) < target (the issue asks for <= 0.5; the paper reached 0.4908).
+    output_degree : int
+        Bezier degree D of the output matrices in the phase; xi0 (default or given at a lower degree)
+        is elevated to D, which leaves the law unchanged.
     tune_options
         Passed to :func:`bmi_tuner.tune` / :func:`bmi_tuner.tune_product` (e.g. ``kappa``).
     """
     if method not in ("paper", "per_step"):
         raise ValueError(f"method must be 'paper' or 'per_step', got {method!r}")
     t0 = time.perf_counter()
+    degree = check_degree(output_degree)
     xi0 = xi_from_gains(*initial_gains(k0=k0, k1=k1)) if xi0 is None else np.asarray(xi0, dtype=float)
+    xi0 = elevate_xi(xi0, degree)
     bj = BipedJacobian(lin, k0, k1)
     rho0 = bj.spectral_radius(xi0)
     # bmi_time_limit=None: a wall-time cap would make the iterates depend on the machine's load; each
@@ -206,6 +220,7 @@ def tune_biped(
         method=method,
         wall_s=time.perf_counter() - t0,
         jacobian_s=bj.seconds,
+        output_degree=degree,
     )
 
 

@@ -35,6 +35,9 @@ def main(argv=None) -> int:
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
                    help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
     p.add_argument("--method", choices=("paper", "per_step"), default="paper")
+    p.add_argument("--output-degree", type=int, default=0, metavar="D",
+                   help="Bezier degree of the output matrices in the phase (0: the paper's 78 parameters; "
+                        "D: (D + 1) * 78, e.g. 312 for 3); see docs/output_degree.md")
     p.add_argument("--k0", type=float, default=900.0)
     p.add_argument("--k1", type=float, default=60.0)
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
@@ -47,8 +50,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, default=None, help="JSON report")
     args = p.parse_args(argv)
 
-    from biped_core.errors import GaitFileError
-    from biped_core.gains import gains_from_xi, initial_gains, xi_from_gains
+    from biped_core.errors import GaitFileError, ParameterError
+    from biped_core.gains import N_XI, check_degree, gains_from_xi, initial_gains, xi_from_gains
     from biped_core.gains_io import write_gains_yaml
     from biped_core.gait import Gait, default_gait_path
     from biped_core.model import build_model
@@ -57,6 +60,11 @@ def main(argv=None) -> int:
     from .algorithm import format_record
     from .biped import refine_biped, tune_biped
 
+    try:
+        check_degree(args.output_degree, "--output-degree")
+    except ParameterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         gait = Gait.load(args.gait)
     except GaitFileError as exc:
@@ -69,8 +77,9 @@ def main(argv=None) -> int:
     print(f"orbit linearization: {lin.build_s:.1f} s (once per gait)")
     xi0 = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
     tuning = tune_biped(lin, xi0, k0=args.k0, k1=args.k1, method=args.method, w=args.w, max_iter=args.max_iter,
-                        trust_radius=args.trust_radius,
+                        trust_radius=args.trust_radius, output_degree=args.output_degree,
                         target=args.target, progress=lambda r: print(format_record(r), flush=True))
+    xi0 = tuning.xi0  # elevated to the output degree
     res = tuning.result
     print(f"BMI ({args.method}): {res.status}: {res.message}")
     print(f"rho {tuning.rho_initial:.4f} -> {tuning.rho_final:.4f} in {res.iterations} iterations, "
@@ -79,8 +88,11 @@ def main(argv=None) -> int:
         "n_states": 18,
         "jacobian_shape": [17, 17],
         "jacobian_full_shape": [18, 18],
-        "n_params": 78,
-        "n_free_params": 42,
+        "output_degree": args.output_degree,
+        "n_params": int(tuning.xi.size),
+        # the gauge S [H Hhat] (S a constant invertible 3x3 per subsystem and stance) leaves the law unchanged
+        "n_free_params": int(tuning.xi.size) - 4 * 9,
+        "n_params_per_coefficient": N_XI,
         "method": args.method,
         "w": args.w,
         "trust_radius": args.trust_radius,
@@ -95,10 +107,12 @@ def main(argv=None) -> int:
         "history": [
             {"iteration": r.iteration, "rho_start": r.rho_start, "rho": r.rho, "rho_hat": r.rho_hat, "mu": r.mu,
              "eta": r.eta, "dxi_norm": r.step_norm, "inner_iterations": r.inner_iterations, "seconds": r.seconds,
+             "sdp_seconds": r.sdp_seconds,
              "solver_status": r.solver_status, "bmi_status": r.bmi_status}
             for r in res.history
         ],
         "wall_s": tuning.wall_s,
+        "jacobian_s": tuning.jacobian_s,
         "max_bmi_s": max((r.seconds for r in res.history), default=0.0),
     }
     if res.status != "converged":

@@ -1,0 +1,131 @@
+"""Scale benchmark: the generic BMI tuner on planted problems at the follow-ups' sizes.
+
+    python bench/bench_scale.py [--sizes 28:275 36:325] [--seeds 0] [--json bench/results/scale.json]
+
+Each problem is a random decentralized static-output-feedback loop A(xi) = A0 + B K(xi) C with a
+planted stabilizing xi* (:func:`bmi_tuner.examples.planted_sof`): two local controllers whose gain
+blocks (m_i outputs x r_i measurements) give p = sum m_i r_i parameters, started from xi0 with
+rho(A(xi0)) = rho0 > 1. The sizes are the follow-ups' (issue 14 item 4): the multi-contact humanoid
+(n = 28 states, p = 275) and dynamic output controllers (n = 36, p = 325).
+
+For every problem the bench prints one line per BMI (rho, mu, ||dxi||, inner SDPs, wall time and the
+part inside the conic solver), then the total, and writes everything to a JSON document stamped with
+the commit, the machine and its load average (timings on a shared machine vary: read the SDP share,
+measured in the same run, rather than absolute seconds). Asserts nothing; the goal (each size tuned
+in <= 2 minutes) is checked by reading the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: The follow-ups' sizes, n:p -> blocks ((m_1, r_1), (m_2, r_2)) of K with sum m_i r_i = p.
+SIZES = {
+    (28, 275): ((5, 28), (5, 27)),
+    (36, 325): ((5, 33), (5, 32)),
+}
+#: Wall-time goal of one tuning (issue 14 item 4), s.
+GOAL_S = 120.0
+
+
+def blocks_for(n: int, p: int):
+    """Two gain blocks of 5 outputs each whose sizes add up to p (p must be a multiple of 5 here)."""
+    if (n, p) in SIZES:
+        return SIZES[(n, p)]
+    if p % 5:
+        raise SystemExit(f"bench_scale: p = {p} is not a multiple of 5; give one of {sorted(SIZES)} or a multiple of 5")
+    r = p // 5
+    return ((5, (r + 1) // 2), (5, r // 2))
+
+
+def commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: float) -> dict:
+    from bmi_tuner import tune
+    from bmi_tuner.examples import planted_sof
+    from bmi_tuner.linalg import spectral_radius
+
+    t0 = time.perf_counter()
+    prob = planted_sof(n, blocks_for(n, p), rho0=rho0, seed=seed)
+    build_s = time.perf_counter() - t0
+    assert prob.p == p and prob.n == n, (prob.n, prob.p)
+    print(f"== n = {n}, p = {p}, seed {seed}: rho(xi0) = {prob.rho0:.4f}, rho(xi*) = {prob.rho_star:.4f} "
+          f"(problem built in {build_s:.1f} s)", flush=True)
+
+    def line(r):
+        print(f"  BMI {r.iteration}: rho {r.rho_start:.4f} -> {r.rho:.4f}, mu {r.mu:.3g}, ||dxi|| {r.step_norm:.3g}, "
+              f"{r.inner_iterations} SDPs, {r.seconds:.2f} s (solver {r.sdp_seconds:.2f} s), {r.bmi_status}", flush=True)
+
+    t0 = time.perf_counter()
+    res = tune(prob.jacobian, prob.sensitivity, prob.xi0, max_iter=max_iter, time_limit=time_limit, progress=line)
+    wall = time.perf_counter() - t0
+    n_sdp = sum(r.inner_iterations for r in res.history)
+    sdp_s = sum(r.sdp_seconds for r in res.history)
+    bmi_s = [r.seconds for r in res.history]
+    rho = spectral_radius(prob.jacobian(res.xi))
+    print(f"  {res.status}: rho {prob.rho0:.4f} -> {rho:.4f} in {res.iterations} BMIs, {wall:.1f} s "
+          f"({np.mean(bmi_s) if bmi_s else 0:.1f} s per BMI, {n_sdp} SDPs, {sdp_s / max(wall, 1e-9):.0%} in the solver); "
+          f"goal <= {GOAL_S:.0f} s: {'met' if wall <= GOAL_S and rho < 1 else 'NOT met'}", flush=True)
+    return {
+        "n": n, "p": p, "seed": seed, "blocks": [list(b) for b in blocks_for(n, p)],
+        "rho0": prob.rho0, "rho_star": prob.rho_star, "rho_final": rho, "status": res.status, "message": res.message,
+        "iterations": res.iterations, "wall_s": wall, "build_s": build_s, "sdp_s": sdp_s, "n_sdp": n_sdp,
+        "seconds_per_bmi": bmi_s, "sdp_seconds_per_bmi": [r.sdp_seconds for r in res.history],
+        "inner_per_bmi": [r.inner_iterations for r in res.history],
+        "goal_met": bool(wall <= GOAL_S and rho < 1.0),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", nargs="+", default=[f"{n}:{p}" for n, p in SIZES], help="n:p pairs (default 28:275 36:325)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--rho0", type=float, default=1.5, help="spectral radius at the start")
+    ap.add_argument("--max-iter", type=int, default=30)
+    ap.add_argument("--time-limit", type=float, default=2 * GOAL_S, help="cap of one tuning, s")
+    ap.add_argument("--json", default=str(REPO / "bench" / "results" / "scale.json"))
+    args = ap.parse_args(argv)
+    sizes = []
+    for item in args.sizes:
+        try:
+            n, p = (int(v) for v in item.split(":"))
+        except ValueError:
+            ap.error(f"--sizes takes n:p pairs such as 28:275, got {item!r}")
+        sizes.append((n, p))
+    sys.path.insert(0, str(REPO / "bench"))
+    from results_io import write_results
+
+    load = os.getloadavg()
+    machine = {"processor": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+               "load_average": list(load), "python": platform.python_version()}
+    print(f"machine: {machine['processor']}, {machine['cores']} cores, load average {load[0]:.2f} {load[1]:.2f} "
+          f"{load[2]:.2f} (shared: timings vary)", flush=True)
+    runs = [run_one(n, p, seed, args.rho0, args.max_iter, args.time_limit) for n, p in sizes for seed in args.seeds]
+    doc = {"bench": "bench_scale", "commit": commit(), "machine": machine, "goal_s": GOAL_S, "runs": runs}
+    table = "\n".join(["| n | p | seed | rho0 -> rho | BMIs | s per BMI | total s | solver share |", "|---|---|---|---|---|---|---|---|"]
+                      + [f"| {r['n']} | {r['p']} | {r['seed']} | {r['rho0']:.3f} -> {r['rho_final']:.3f} | {r['iterations']} | "
+                         f"{np.mean(r['seconds_per_bmi']) if r['seconds_per_bmi'] else 0:.1f} | {r['wall_s']:.1f} | "
+                         f"{r['sdp_s'] / max(r['wall_s'], 1e-9):.0%} |" for r in runs])
+    print(table)
+    write_results("bench_scale", doc, args.json, None, table)
+    return 0 if all(r["goal_met"] for r in runs) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
