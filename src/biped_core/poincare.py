@@ -266,17 +266,13 @@ def _closed_loop(ph: PhaseLinearization, L: dict, k0: dict, k1: dict, with_sens:
     return A, factors
 
 
-def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
-    """RK4 on dPhi/dt = A_cl Phi (and the forward sensitivities) over one stance phase.
-
-    Returns Phi (18, 18) and, with sensitivities, S (n_params_phase, 18, 18) ordered as
-    [(HUMAN, a, b) row-major..., (PROSTHESIS, a, b) row-major...].
-    """
-    A, fac = _closed_loop(ph, L, k0, k1, with_sens)
+def _integrate(ph: PhaseLinearization, A: np.ndarray, n_par: int, forcing):
+    """RK4 on dPhi/dt = A_cl Phi and, if ``forcing`` is given, dS_k/dt = A_cl S_k + (dA_cl/dxi_k) Phi
+    over one stance phase; ``forcing(g, P) -> (n_par, 18, 18)`` is (dA_cl/dxi_k) P at grid point g."""
     n = ph.n_steps
     h = ph.period / n
     Phi = np.eye(NX)
-    if not with_sens:
+    if forcing is None:
         for j in range(n):
             A0, A1, A2 = A[2 * j], A[2 * j + 1], A[2 * j + 2]
             k1_ = A0 @ Phi
@@ -285,19 +281,7 @@ def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
             k4_ = A2 @ (Phi + h * k3_)
             Phi = Phi + (h / 6.0) * (k1_ + 2 * k2_ + 2 * k3_ + k4_)
         return Phi, None
-    n_e = {s.name: fac[s.name][1].shape[1] for s in SUBSYSTEMS}
-    n_par = sum(3 * n_e[s.name] for s in SUBSYSTEMS)
     S = np.zeros((n_par, NX, NX))
-
-    def forcing(g, P):
-        """(dA_cl/dxi_k) P for every parameter k at grid point g: (n_par, 18, 18)."""
-        blocks = []
-        for sub in SUBSYSTEMS:
-            BD, R = fac[sub.name]
-            RP = R[g] @ P  # (n_e, 18)
-            blocks.append(-np.einsum("ia,bj->abij", BD[g], RP).reshape(-1, NX, NX))
-        return np.concatenate(blocks)
-
     for j in range(n):
         g0, g1, g2 = 2 * j, 2 * j + 1, 2 * j + 2
         A0, A1, A2 = A[g0], A[g1], A[g2]
@@ -315,6 +299,29 @@ def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
         Phi = Phi + (h / 6.0) * (k1p + 2 * k2p + 2 * k3p + k4p)
         S = S + (h / 6.0) * (k1s + 2 * k2s + 2 * k3s + k4s)
     return Phi, S
+
+
+def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
+    """RK4 on dPhi/dt = A_cl Phi (and the forward sensitivities) over one stance phase.
+
+    Returns Phi (18, 18) and, with sensitivities, S (n_params_phase, 18, 18) ordered as
+    [(HUMAN, a, b) row-major..., (PROSTHESIS, a, b) row-major...].
+    """
+    A, fac = _closed_loop(ph, L, k0, k1, with_sens)
+    if not with_sens:
+        return _integrate(ph, A, 0, None)
+    n_par = sum(3 * fac[s.name][1].shape[1] for s in SUBSYSTEMS)
+
+    def forcing(g, P):
+        """(dA_cl/dxi_k) P for every parameter k at grid point g: (n_par, 18, 18)."""
+        blocks = []
+        for sub in SUBSYSTEMS:
+            BD, R = fac[sub.name]
+            RP = R[g] @ P  # (n_e, 18)
+            blocks.append(-np.einsum("ia,bj->abij", BD[g], RP).reshape(-1, NX, NX))
+        return np.concatenate(blocks)
+
+    return _integrate(ph, A, n_par, forcing)
 
 
 def _closed_loop_scheduled(ph: PhaseLinearization, C: dict, k0: dict, k1: dict, with_sens: bool):
@@ -351,51 +358,24 @@ def _closed_loop_scheduled(ph: PhaseLinearization, C: dict, k0: dict, k1: dict, 
 
 
 def _flow_scheduled(ph: PhaseLinearization, C: dict, k0, k1, with_sens: bool):
-    """:func:`_flow` for Bezier output matrices. S is ordered per subsystem (HUMAN, PROSTHESIS) as
-    (j, a, b) row-major; the sensitivities are stored transposed, (18, n_par, 18), so that each RK4
-    stage is one matrix product A @ S."""
+    """:func:`_flow` for Bezier output matrices; S is ordered per subsystem (HUMAN, PROSTHESIS) as
+    (j, a, b) row-major: coefficient j, entry (a, b) of L^(j)."""
     A, fac = _closed_loop_scheduled(ph, C, k0, k1, with_sens)
-    n = ph.n_steps
-    h = ph.period / n
-    Phi = np.eye(NX)
     if not with_sens:
-        for j in range(n):
-            A0, A1, A2 = A[2 * j], A[2 * j + 1], A[2 * j + 2]
-            k1_ = A0 @ Phi
-            k2_ = A1 @ (Phi + 0.5 * h * k1_)
-            k3_ = A1 @ (Phi + 0.5 * h * k2_)
-            k4_ = A2 @ (Phi + h * k3_)
-            Phi = Phi + (h / 6.0) * (k1_ + 2 * k2_ + 2 * k3_ + k4_)
-        return Phi, None
+        return _integrate(ph, A, 0, None)
     n_par = sum(C[s.name].size for s in SUBSYSTEMS)
-    S = np.zeros((NX, n_par * NX))
 
     def forcing(g, P):
-        """(dA_cl/dxi_k) P for every k at grid point g, in the transposed layout (18, n_par * 18)."""
+        """(dA_cl/dxi_k) P for every parameter k at grid point g: (n_par, 18, 18)."""
         blocks = []
         for sub in SUBSYSTEMS:
             BD, R0, R1, w, dw = fac[sub.name]
             RP = w[g][:, None, None] * (R0[g] @ P)[None] + dw[g][:, None, None] * (R1[g] @ P)[None]  # (D+1, n_e, 18)
-            blocks.append(-np.einsum("ia,jbk->ijabk", BD[g], RP).reshape(NX, -1))
-        return np.concatenate(blocks, axis=1)
+            # [j, a, b, i, k] = -BD[i, a] RP[j, b, k] (an outer product, by broadcasting)
+            blocks.append(-(BD[g].T[None, :, None, :, None] * RP[:, None, :, None, :]).reshape(-1, NX, NX))
+        return np.concatenate(blocks)
 
-    for j in range(n):
-        g0, g1, g2 = 2 * j, 2 * j + 1, 2 * j + 2
-        A0, A1, A2 = A[g0], A[g1], A[g2]
-        k1p = A0 @ Phi
-        k1s = A0 @ S + forcing(g0, Phi)
-        P2, S2 = Phi + 0.5 * h * k1p, S + 0.5 * h * k1s
-        k2p = A1 @ P2
-        k2s = A1 @ S2 + forcing(g1, P2)
-        P3, S3 = Phi + 0.5 * h * k2p, S + 0.5 * h * k2s
-        k3p = A1 @ P3
-        k3s = A1 @ S3 + forcing(g1, P3)
-        P4, S4 = Phi + h * k3p, S + h * k3s
-        k4p = A2 @ P4
-        k4s = A2 @ S4 + forcing(g2, P4)
-        Phi = Phi + (h / 6.0) * (k1p + 2 * k2p + 2 * k3p + k4p)
-        S = S + (h / 6.0) * (k1s + 2 * k2s + 2 * k3s + k4s)
-    return Phi, S.reshape(NX, n_par, NX).transpose(1, 0, 2)
+    return _integrate(ph, A, n_par, forcing)
 
 
 def _gain_dicts(k0, k1):

@@ -9,6 +9,10 @@ command prints ``accepted NAME`` or ``rejected NAME: REASON``.
 Integer values in the file are sent as doubles when the node declares the parameter as a double (or
 double array), so ``k0: 900`` works.
 
+A file that changes a controller's ``output_degree`` (phase-scheduled output matrices,
+``docs/output_degree.md``) is sent atomically even without ``--atomic``: the new degree and its
+longer (or shorter) matrices are only valid together.
+
 Exit codes: 0 everything accepted; 1 at least one rejection; 2 the node was not found, the file
 could not be read, or the service did not answer.
 """
@@ -20,6 +24,9 @@ import os
 import sys
 from dataclasses import dataclass
 
+
+#: The gain parameter whose change must come with every matrix (see :mod:`biped_ros.gain_parameters`).
+DEGREE_PARAMETER = "output_degree"
 
 EXIT_ACCEPTED = 0
 EXIT_REJECTED = 1
@@ -142,6 +149,16 @@ def set_parameters(node, target: str, params: dict, *, atomic: bool = False, tim
         types = call(client.get_parameter_types(known), "get_parameter_types").types
         for name, t in zip(known, types):
             _coerce(params[name], t)
+    if not atomic and DEGREE_PARAMETER in params and DEGREE_PARAMETER in declared:
+        # A new output degree changes the length of every matrix parameter: one at a time, each would be
+        # rejected against the others' old length. Send the whole file in one atomic request instead.
+        current = call(client.get_parameters([DEGREE_PARAMETER]), "get_parameters").values[0]
+        if current.integer_value != params[DEGREE_PARAMETER].value.integer_value:
+            node.get_logger().info(
+                f"{DEGREE_PARAMETER} changes ({current.integer_value} -> {params[DEGREE_PARAMETER].value.integer_value}): "
+                "sending all parameters in one atomic request"
+            )
+            atomic = True
     msgs = list(params.values())
     if atomic:
         res = call(client.set_parameters_atomically(msgs), "set_parameters_atomically").result
