@@ -73,6 +73,7 @@ def main(argv=None) -> int:
     gait_path = args.gait or default_gait_path()
     model = build_model()
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     lin = linearize_orbit(model, gait)
     print(f"orbit linearization: {lin.build_s:.1f} s (once per gait)")
     xi0 = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
@@ -112,6 +113,10 @@ def main(argv=None) -> int:
             for r in res.history
         ],
         "wall_s": tuning.wall_s,
+        # CPU time of this process (all threads) from the orbit linearization to the end of the BMI: on a
+        # shared machine it says what the wall time would be with a core to itself
+        "cpu_s": time.process_time() - cpu0,
+        "linearization_s": lin.build_s,
         "jacobian_s": tuning.jacobian_s,
         "max_bmi_s": max((r.seconds for r in res.history), default=0.0),
     }

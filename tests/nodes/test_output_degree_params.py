@@ -4,6 +4,7 @@ with a reason that says how to do it; ``biped-set-gains`` sends a degree-changin
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import threading
@@ -72,26 +73,25 @@ def test_degree_3_gains_load_from_a_parameter_file(ros_context, tmp_path):
         node.destroy_node()
 
 
+@contextlib.contextmanager
+def serving(rig):
+    """Spin the rig's executor in a thread while a child process talks to the node."""
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: [rig.executor.spin_once(timeout_sec=0.02) for _ in iter(stop.is_set, True)], daemon=True)
+    thread.start()
+    yield
+    stop.set()
+    thread.join()
+
+
 def test_set_gains_sends_a_degree_change_atomically(human_rig, tmp_path, ros_env):
     from biped_core.gains_io import write_gains_yaml
 
-    rig = human_rig
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            rig.executor.spin_once(timeout_sec=0.02)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
     hum, pro = degree_3_gains()
-    try:
-        f = write_gains_yaml(tmp_path / "d3.yaml", hum, pro)
+    f = write_gains_yaml(tmp_path / "d3.yaml", hum, pro)
+    with serving(human_rig):
         run = subprocess.run([sys.executable, "-m", "biped_ros.set_gains", "human_controller", str(f)], env=ros_env,
                              capture_output=True, text=True, timeout=60)
-        assert run.returncode == 0, run.stdout + run.stderr
-        assert "accepted output_degree" in run.stdout and "accepted right_stance.H" in run.stdout
-    finally:
-        stop.set()
-        thread.join()
-    assert same(rig.node.gains.staged, hum)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "accepted output_degree" in run.stdout and "accepted right_stance.H" in run.stdout
+    assert same(human_rig.node.gains.staged, hum)
