@@ -45,7 +45,15 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="tuned gains YAML")
     p.add_argument("--json", type=Path, default=None, help="JSON report")
+    p.add_argument("--robust", action="store_true", help="H-infinity robust tuning from the tuned gains (docs/robust.md); writes robust.yaml")
+    p.add_argument("--scenarios", type=Path, default=None, help="with --robust: YAML of channel weights and options")
+    p.add_argument("--robust-start", type=Path, default=None, help="with --robust: start xi .npy (default tuned.xi.npy)")
+    p.add_argument("--robust-iter", type=int, default=20, help="with --robust: iterations (default 20)")
     args = p.parse_args(argv)
+    if args.robust:
+        from .robust_cli import run
+
+        return run(args)
 
     from biped_core.errors import GaitFileError
     from biped_core.gains import gains_from_xi, initial_gains, xi_from_gains

@@ -209,6 +209,11 @@ class BRLCertificate:
         The SDP's optimum (gamma = CERT_MARGIN * gamma_opt).
     status : str
         Solver status.
+    c_scale : float
+        The LMI is solved for C / c_scale (c_scale = ||C||_2; G is linear in C, so the bound scales
+        with it): X certifies ``check_brl(A, E, C / c_scale, X, gamma / c_scale) > 0``. Interior-point
+        solvers fail on the unscaled LMI when gamma * ||C|| is far from the order of E and X (measured:
+        Clarabel fails on the biped with ||C|| = 16, solves it after scaling).
     """
 
     gamma: float
@@ -216,6 +221,11 @@ class BRLCertificate:
     min_eig: float
     gamma_opt: float
     status: str
+    c_scale: float = 1.0
+
+    def check(self, A, E, C) -> float:
+        """:func:`check_brl` of this certificate for (A, E, C) (> 0: ||G||_inf < gamma holds)."""
+        return check_brl(A, E, np.asarray(C, float) / self.c_scale, self.X, self.gamma / self.c_scale)
 
     @property
     def certified(self) -> bool:
@@ -251,18 +261,22 @@ class _FixedBRL:
         self.p_margin = cp.Problem(cp.Maximize(t), [lmi(self.g_fix) >> t * np.eye(k), X >> t * np.eye(n), t <= 1.0,
                                                     cp.trace(X) <= 1e3 * n])
 
-    def solve(self, A, E, C, solver):
+    def solve(self, A, E, C, solver, gamma=None):
+        """(gamma_opt, X, status); with ``gamma`` given, skip the minimization and centre X at
+        CERT_MARGIN * gamma (gamma_opt is then None)."""
         self.A.value, self.E.value, self.C.value = A, E, C
+        g_opt = None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
-            try:
-                self.p_min.solve(solver=solver, **_SOLVER_OPTIONS[solver])
-            except cp.error.SolverError as exc:
-                return None, None, f"error: {exc}"
-            if self.p_min.status not in USABLE_STATUSES or self.g.value is None:
-                return None, None, str(self.p_min.status)
-            g_opt = float(self.g.value)
-            self.g_fix.value = CERT_MARGIN * g_opt
+            if gamma is None:
+                try:
+                    self.p_min.solve(solver=solver, **_SOLVER_OPTIONS[solver])
+                except cp.error.SolverError as exc:
+                    return None, None, f"error: {exc}"
+                if self.p_min.status not in USABLE_STATUSES or self.g.value is None:
+                    return None, None, str(self.p_min.status)
+                g_opt = float(self.g.value)
+            self.g_fix.value = CERT_MARGIN * (g_opt if gamma is None else gamma)
             try:
                 self.p_margin.solve(solver=solver, **_SOLVER_OPTIONS[solver])
             except cp.error.SolverError as exc:
@@ -276,12 +290,13 @@ def brl_certificate(A, E, C=None, *, solver: str = "CLARABEL") -> BRLCertificate
     """Certified H-infinity bound of (A, E, C) at fixed matrices, checked with eigvalsh."""
     A, E = np.asarray(A, float), np.asarray(E, float)
     C = np.eye(A.shape[0]) if C is None else np.asarray(C, float)
+    cs = float(np.linalg.norm(C, 2))
     fx = _FixedBRL(A.shape[0], E.shape[1], C.shape[0])
-    g_opt, X, status = fx.solve(A, E, C, _solver(solver))
+    g_opt, X, status = fx.solve(A, E, C / cs, _solver(solver))
     if X is None:
-        return BRLCertificate(math.inf, np.full_like(A, np.nan), -math.inf, math.inf if g_opt is None else g_opt, status)
+        return BRLCertificate(math.inf, np.full_like(A, np.nan), -math.inf, math.inf if g_opt is None else g_opt * cs, status, cs)
     gamma = CERT_MARGIN * g_opt
-    return BRLCertificate(gamma, X, check_brl(A, E, C, X, gamma), g_opt, status)
+    return BRLCertificate(gamma * cs, X, check_brl(A, E, C / cs, X, gamma), g_opt * cs, status, cs)
 
 
 # --- the linearized SDP ------------------------------------------------------------------------------
@@ -554,6 +569,8 @@ def robust_tune(
                                "rho_max first) or raise rho_max")
     gamma = hinf_norm(M.A, M.E, C)
     gamma0, rho0 = gamma, rho
+    c_scale = float(np.linalg.norm(C, 2))  # the SDPs see C / c_scale and gamma / c_scale (BRLCertificate.c_scale)
+    Cn = C / c_scale
     fixed = _FixedBRL(n, m, C.shape[0])
     step = _StepSDP(n, m, C.shape[0], p)
     r0 = r_xi
@@ -564,14 +581,15 @@ def robust_tune(
         if time_limit is not None and t_it - t_start > time_limit:
             status, message = "time_limit", f"time limit of {time_limit:g} s reached after {it} iteration(s)"
             break
-        _, X0, st_fix = fixed.solve(M.A, M.E, C, slv)
+        _, X0, st_fix = fixed.solve(M.A, M.E, Cn, slv, gamma=gamma / c_scale)
         if X0 is None:
             status, message = "solver_failed", f"the fixed-xi BRL SDP failed at iteration {it} ({st_fix}); xi is the last accepted iterate"
             break
         W0 = np.linalg.inv(decay_certificate(M.A, rho_max))
         W0 = W0 / np.linalg.eigvalsh(W0)[0]
-        step.set(M, C, X0, W0, r_xi, rho_max)
+        step.set(M, Cn, X0, W0, r_xi, rho_max)
         dxi, g_pred, st, _ = step.solve(slv)
+        g_pred = g_pred * c_scale
         if dxi is None:
             status, message = "solver_failed", f"the linearized SDP failed at iteration {it} ({st}); xi is the last accepted iterate"
             break

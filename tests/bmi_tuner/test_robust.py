@@ -66,11 +66,14 @@ def test_certificate_brackets_the_norm_and_fails_below_it():
     g = hinf_norm(A, E, C)
     cert = brl_certificate(A, E, C)
     assert cert.certified
-    assert np.linalg.eigvalsh(_lmi(A, E, C, cert.X, cert.gamma))[0] > 0
+    # the LMI is solved for C / c_scale (the bound scales with C): check it that way
+    cs = cert.c_scale
+    assert cs == pytest.approx(np.linalg.norm(C, 2))
+    assert np.linalg.eigvalsh(_lmi(A, E, C / cs, cert.X, cert.gamma / cs))[0] > 0
     # the bound is tight: the SDP's optimum equals the swept norm to solver accuracy
     assert cert.gamma_opt == pytest.approx(g, rel=1e-4)
     # negative control: no X certifies a gamma below the norm; this X fails at 0.98 gamma
-    assert np.linalg.eigvalsh(_lmi(A, E, C, cert.X, 0.98 * g))[0] < 0
+    assert np.linalg.eigvalsh(_lmi(A, E, C / cs, cert.X, 0.98 * g / cs))[0] < 0
 
 
 def test_decoupled_planted_optimum():
