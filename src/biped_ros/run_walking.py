@@ -110,7 +110,8 @@ NODE_MODULES = {
 }
 REPO = Path(__file__).resolve().parents[2]
 #: ``--gains`` names and their files (``initial``: the controllers' declared defaults, xi0).
-GAIN_FILES = {"tuned": REPO / "ros2_ws" / "config" / "tuned.yaml", "initial": None}
+GAIN_FILES = {"tuned": REPO / "ros2_ws" / "config" / "tuned.yaml", "initial": None,
+              "robust": REPO / "ros2_ws" / "config" / "robust.yaml"}  # bmi-tune --robust (docs/robust.md)
 #: ``--perturb-component`` default: reading (a) of the paper's test on the torso roll rate.
 DEFAULT_PERTURB_COMPONENT = "torso_roll"
 #: The paper's perturbation (deg/s); ``--tune-after`` runs default to 0 (see the module docstring).
@@ -233,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gains",
         default="tuned",
-        help="'tuned' (default: ros2_ws/config/tuned.yaml, the BMI result written by bmi-tune), 'initial' "
+        help="'tuned' (default: ros2_ws/config/tuned.yaml, the BMI result written by bmi-tune), 'robust' "
+        "(ros2_ws/config/robust.yaml, bmi-tune --robust), 'initial' "
         "(xi0 from physical intuition) or a parameter YAML FILE for the controllers (/human_controller:, "
         "/prosthesis_controller: or /**)",
     )
@@ -474,7 +476,8 @@ def _impact_ending(summary, t: float) -> int | None:
 
 def _gains_lines(args, summary, stats_dir: str, tuner_result: str | None) -> list[str]:
     """What the gains were and when they changed: the start set, the tuner's push, each controller's application."""
-    start = {"tuned": f"tuned ({GAIN_FILES['tuned']})", "initial": "initial (xi0)"}.get(args.gains, f"from {args.gains}")
+    start = {"tuned": f"tuned ({GAIN_FILES['tuned']})", "robust": f"robust ({GAIN_FILES['robust']})",
+             "initial": "initial (xi0)"}.get(args.gains, f"from {args.gains}")
     lines = [f"  gains at the start: {start}"]
     if tuner_result is not None:
         try:
