@@ -88,6 +88,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "ros2_ws" / "out" / "robustness.json"
 TUNED_YAML = REPO / "ros2_ws" / "config" / "tuned.yaml"
+ROBUST_YAML = REPO / "ros2_ws" / "config" / "robust.yaml"
 
 #: Integrator tolerance of the continuous walks (as biped_core.verification.WALK_RTOL).
 WALK_RTOL = 1e-9
@@ -119,11 +120,12 @@ class Condition:
     ground_height_m: float = 0.0
     imu_angle_deg: float = 0.0
     imu_rate_deg_s: float = 0.0
+    terrain_m: float = 0.0  # > 0: every step lands U(-terrain_m, terrain_m) above the previous patch (seeded)
 
     @property
     def exact_orbit(self) -> bool:
         """x* is still the plant's fixed point (after the event): rho_d is the rate."""
-        return not self.sampled and self.prosthesis_mass_scale == 1.0 and self.human_mass_scale == 1.0
+        return not self.sampled and self.prosthesis_mass_scale == 1.0 and self.human_mass_scale == 1.0 and not self.terrain_m
 
     @property
     def first_stride(self) -> int:
@@ -155,6 +157,9 @@ CONDITIONS = [
     Condition("prosthesis_latency_5ms", "latency 5 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=5),
     Condition("prosthesis_latency_10ms", "latency 10 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=10),
     Condition("control_500Hz", "control at 500 Hz", sampled=True, dt=2e-3),
+    # issue 17: a landing height at EVERY step, uniform in +/-2 cm relative to the previous patch, seeded
+    # (reading (c) runs --seeds of them); continuous control
+    Condition("terrain_2cm", "terrain +/-2 cm every step", terrain_m=0.02),
 ]
 
 #: Further levels, to find where each disturbance breaks the walk (``--set sweep``: reading (c), tuned gains).
@@ -179,7 +184,7 @@ assert len(CONDITION_BY_NAME) == len(CONDITIONS) + len(SWEEP_CONDITIONS), "condi
 _W: dict = {}
 
 
-def _init_worker(tuned_path: str):
+def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML)):
     from biped_core.controllers import orbit_decoupling
     from biped_core.gait import Gait
     from biped_core.model import build_model
@@ -188,6 +193,7 @@ def _init_worker(tuned_path: str):
     _W["gait"] = Gait.load()
     _W["dec"] = orbit_decoupling(_W["model"], _W["gait"])
     _W["tuned_path"] = tuned_path
+    _W["robust_path"] = robust_path
     _W["plants"] = {}
 
 
@@ -195,6 +201,8 @@ def _gains(name: str):
     from biped_core.gains import initial_gains
     from biped_core.gains_io import load_gains_yaml
 
+    if name == "robust":
+        return load_gains_yaml(_W["robust_path"])
     return load_gains_yaml(_W["tuned_path"]) if name == "tuned" else initial_gains()
 
 
@@ -270,6 +278,8 @@ def run_walk(job: tuple) -> dict:
     plant = _plant(cond)
     x0 = perturbed_state(gait, comp, amp)
     ground = ground_step(GROUND_STEP_INDEX, cond.ground_height_m) if cond.ground_height_m else ()
+    if cond.terrain_m:
+        ground = tuple(float(h) for h in np.random.default_rng(seed).uniform(-cond.terrain_m, cond.terrain_m, n_steps))
     t0 = time.perf_counter()
     if cond.sampled:
         res = simulate_sampled(plant, x0, ctrl, n_steps, dt=cond.dt, options=SimOptions(ground_heights=ground),
@@ -300,10 +310,13 @@ def run_walk(job: tuple) -> dict:
 # --- jobs and summaries -----------------------------------------------------------------------------
 
 
-def make_jobs(conditions, gains, readings, components, n_steps) -> list[tuple]:
+def make_jobs(conditions, gains, readings, components, n_steps, seeds: int = 10) -> list[tuple]:
     jobs = []
     for cond in conditions:
         for g in gains:
+            if cond.terrain_m:  # reading (c) only, one walk per terrain seed
+                jobs += [(cond.name, g, "c", None, 0.0, n_steps, k) for k in range(seeds)] if "c" in readings else []
+                continue
             seed = 0
             if "a" in readings:
                 for c in components:
@@ -346,6 +359,11 @@ def summarize(walks: list[dict], conditions, gains) -> list[dict]:
                     w = one[0]
                     row[r] = {k: w[k] for k in ("steps", "completed", "status", "reason", "rate", "final_deviation",
                                                 "peak_deviation", "final_stride_difference")}
+                    if len(one) > 1:  # terrain seeds: the table shows completed / walks
+                        row[r].update(walks=len(one), walked=sum(x["completed"] for x in one),
+                                      steps=min(x["steps"] for x in one), completed=all(x["completed"] for x in one),
+                                      fell_seeds=[x["seed"] for x in one if not x["completed"]],
+                                      reasons=sorted({x["reason"] for x in one if x["reason"]}))
             rows.append(row)
     return rows
 
@@ -355,6 +373,8 @@ def _f(v, fmt=".2f"):
 
 
 def _steps(r: dict, n: int) -> str:
+    if "walks" in r:
+        return f"{r['walked']}/{r['walks']} seeds (min {r['steps']})"
     return f"{r['steps']}" if r["completed"] else f"**{r['steps']}** (fell)"
 
 
@@ -421,8 +441,10 @@ def build_parser():
     ap = argparse.ArgumentParser(prog="bench/robustness.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--workers", type=int, default=2, help="simulation processes (2)")
     ap.add_argument("--steps", type=int, default=50, help="steps per walk (50)")
-    ap.add_argument("--gains", nargs="+", choices=["tuned", "initial"], help="(tuned initial; sweep: tuned)")
+    ap.add_argument("--gains", nargs="+", choices=["tuned", "robust", "initial"], help="(tuned initial; sweep: tuned)")
     ap.add_argument("--tuned", default=str(TUNED_YAML), help="parameter YAML of the tuned gains")
+    ap.add_argument("--robust", default=str(ROBUST_YAML), help="parameter YAML of the robust gains (--gains robust)")
+    ap.add_argument("--seeds", type=int, default=10, help="terrain seeds of reading (c) of terrain_* conditions (10)")
     ap.add_argument("--readings", nargs="+", choices=["a", "b", "c"], help="(a b c; sweep: c)")
     ap.add_argument("--components", default="0,1,2,3,4,5,6,7,8", help="velocity components of reading (a)")
     ap.add_argument("--set", choices=sorted(SETS), default="main",
@@ -464,14 +486,14 @@ def main(argv=None) -> int:
         print(f"robustness: --components must be indices 0..8, got {args.components!r}", file=sys.stderr)
         return 2
     conditions = [CONDITION_BY_NAME[n] for n in args.conditions]
-    jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps)
+    jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps, args.seeds)
     # the long (tuned, completing) walks first, so the pool does not end on one straggler
     jobs.sort(key=lambda j: (j[1] != "tuned", not CONDITION_BY_NAME[j[0]].sampled))
     t0 = time.perf_counter()
     print(f"robustness: {len(jobs)} walks of {args.steps} steps on {args.workers} processes", flush=True)
     walks = []
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("fork"),
-                             initializer=_init_worker, initargs=(args.tuned,)) as pool:
+                             initializer=_init_worker, initargs=(args.tuned, args.robust)) as pool:
         futures = {pool.submit(run_walk, j): j for j in jobs}
         for i, fut in enumerate(as_completed(futures), 1):
             w = fut.result()
@@ -509,6 +531,8 @@ def main(argv=None) -> int:
         "ground_step_index": GROUND_STEP_INDEX,
         "walk_rtol": WALK_RTOL,
         "tuned_gains": os.path.relpath(args.tuned, REPO),
+        "robust_gains": os.path.relpath(args.robust, REPO) if "robust" in args.gains else None,
+        "seeds": args.seeds,
         "set": args.set,
         "readings": args.readings,
         "linear_prediction": linear,
