@@ -89,6 +89,7 @@ from campaign import CampaignError, ResultsFile, add_arguments, identity_seed, j
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "ros2_ws" / "out" / "robustness.json"
 TUNED_YAML = REPO / "ros2_ws" / "config" / "tuned.yaml"
+ROBUST_YAML = REPO / "ros2_ws" / "config" / "robust.yaml"
 
 #: Integrator tolerance of the continuous walks (as biped_core.verification.WALK_RTOL).
 WALK_RTOL = 1e-9
@@ -120,11 +121,12 @@ class Condition:
     ground_height_m: float = 0.0
     imu_angle_deg: float = 0.0
     imu_rate_deg_s: float = 0.0
+    terrain_m: float = 0.0  # > 0: every step lands U(-terrain_m, terrain_m) above the previous patch (seeded)
 
     @property
     def exact_orbit(self) -> bool:
         """x* is still the plant's fixed point (after the event): rho_d is the rate."""
-        return not self.sampled and self.prosthesis_mass_scale == 1.0 and self.human_mass_scale == 1.0
+        return not self.sampled and self.prosthesis_mass_scale == 1.0 and self.human_mass_scale == 1.0 and not self.terrain_m
 
     @property
     def first_stride(self) -> int:
@@ -156,6 +158,9 @@ CONDITIONS = [
     Condition("prosthesis_latency_5ms", "latency 5 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=5),
     Condition("prosthesis_latency_10ms", "latency 10 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=10),
     Condition("control_500Hz", "control at 500 Hz", sampled=True, dt=2e-3),
+    # issue 17: a landing height at EVERY step, uniform in +/-2 cm relative to the previous patch, seeded
+    # (reading (c) runs --seeds of them); continuous control
+    Condition("terrain_2cm", "terrain +/-2 cm every step", terrain_m=0.02),
 ]
 
 #: Further levels, to find where each disturbance breaks the walk (``--set sweep``: reading (c), tuned gains).
@@ -180,7 +185,7 @@ assert len(CONDITION_BY_NAME) == len(CONDITIONS) + len(SWEEP_CONDITIONS), "condi
 _W: dict = {}
 
 
-def _init_worker(tuned_path: str):
+def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML)):
     from biped_core.controllers import orbit_decoupling
     from biped_core.gait import Gait
     from biped_core.model import build_model
@@ -189,6 +194,7 @@ def _init_worker(tuned_path: str):
     _W["gait"] = Gait.load()
     _W["dec"] = orbit_decoupling(_W["model"], _W["gait"])
     _W["tuned_path"] = tuned_path
+    _W["robust_path"] = robust_path
     _W["plants"] = {}
 
 
@@ -196,6 +202,8 @@ def _gains(name: str):
     from biped_core.gains import initial_gains
     from biped_core.gains_io import load_gains_yaml
 
+    if name == "robust":
+        return load_gains_yaml(_W["robust_path"])
     return load_gains_yaml(_W["tuned_path"]) if name == "tuned" else initial_gains()
 
 
@@ -271,6 +279,8 @@ def run_walk(job: tuple) -> dict:
     plant = _plant(cond)
     x0 = perturbed_state(gait, comp, amp)
     ground = ground_step(GROUND_STEP_INDEX, cond.ground_height_m) if cond.ground_height_m else ()
+    if cond.terrain_m:
+        ground = tuple(float(h) for h in np.random.default_rng(seed).uniform(-cond.terrain_m, cond.terrain_m, n_steps))
     t0 = time.perf_counter()
     if cond.sampled:
         res = simulate_sampled(plant, x0, ctrl, n_steps, dt=cond.dt, options=SimOptions(ground_heights=ground),
@@ -301,26 +311,39 @@ def run_walk(job: tuple) -> dict:
 # --- jobs and summaries -----------------------------------------------------------------------------
 
 
-def walk_key(condition: str, gains: str, reading: str, component, amplitude_deg_s: float) -> str:
-    """The identity of a walk (:func:`campaign.job_key`): condition, gains, reading, component, amplitude."""
-    return job_key((condition, gains, reading, component, float(amplitude_deg_s)))
+def walk_key(condition: str, gains: str, reading: str, component, amplitude_deg_s: float, terrain_seed=None) -> str:
+    """The identity of a walk (:func:`campaign.job_key`): condition, gains, reading, component, amplitude, and
+    for a terrain condition the terrain seed (each seed is another walk)."""
+    ident = (condition, gains, reading, component, float(amplitude_deg_s))
+    return job_key(ident if terrain_seed is None else (*ident, int(terrain_seed)))
+
+
+def _terrain_seed(condition: str, seed):
+    """The seed is part of a terrain walk's identity (it draws the ground), and of no other walk's."""
+    cond = CONDITION_BY_NAME.get(condition)
+    return seed if cond is not None and cond.terrain_m else None
 
 
 def job_walk_key(job: tuple) -> str:
-    return walk_key(*job[:5])
+    return walk_key(*job[:5], _terrain_seed(job[0], job[6]))
 
 
 def result_walk_key(w: dict) -> str:
-    return walk_key(w["condition"], w["gains"], w["reading"], w["component"], w["amplitude_deg_s"])
+    return walk_key(w["condition"], w["gains"], w["reading"], w["component"], w["amplitude_deg_s"],
+                    _terrain_seed(w["condition"], w.get("seed")))
 
 
-def make_jobs(conditions, gains, readings, components, n_steps) -> list[tuple]:
+def make_jobs(conditions, gains, readings, components, n_steps, seeds: int = 10) -> list[tuple]:
     """``(condition, gains, reading, component, amplitude deg/s, steps, seed)`` of every walk; the noise seed is
     :func:`campaign.identity_seed` of the walk's identity, so any subset of a campaign draws the same noise
-    for its walks as the full campaign."""
+    for its walks as the full campaign. A terrain condition runs reading (c) once per terrain seed 0..seeds-1
+    (the seed draws the landing heights and is part of the walk's identity)."""
     jobs = []
     for cond in conditions:
         for g in gains:
+            if cond.terrain_m:  # reading (c) only, one walk per terrain seed
+                jobs += [(cond.name, g, "c", None, 0.0, n_steps, k) for k in range(seeds)] if "c" in readings else []
+                continue
             walks = []
             if "a" in readings:
                 walks += [("a", c, a) for c in components for a in (-AMPLITUDE_DEG_S, AMPLITUDE_DEG_S)]
@@ -361,6 +384,11 @@ def summarize(walks: list[dict], conditions, gains) -> list[dict]:
                     w = one[0]
                     row[r] = {k: w[k] for k in ("steps", "completed", "status", "reason", "rate", "final_deviation",
                                                 "peak_deviation", "final_stride_difference")}
+                    if len(one) > 1:  # terrain seeds: the table shows completed / walks
+                        row[r].update(walks=len(one), walked=sum(x["completed"] for x in one),
+                                      steps=min(x["steps"] for x in one), completed=all(x["completed"] for x in one),
+                                      fell_seeds=[x["seed"] for x in one if not x["completed"]],
+                                      reasons=sorted({x["reason"] for x in one if x["reason"]}))
             rows.append(row)
     return rows
 
@@ -370,6 +398,8 @@ def _f(v, fmt=".2f"):
 
 
 def _steps(r: dict, n: int) -> str:
+    if "walks" in r:
+        return f"{r['walked']}/{r['walks']} seeds (min {r['steps']})"
     return f"{r['steps']}" if r["completed"] else f"**{r['steps']}** (fell)"
 
 
@@ -437,8 +467,10 @@ def build_parser():
 
     ap = argparse.ArgumentParser(prog="bench/robustness.py", description=plain(__doc__.split("\n\n")[0]))
     ap.add_argument("--steps", type=int, default=50, help="steps per walk (50)")
-    ap.add_argument("--gains", nargs="+", choices=["tuned", "initial"], help="(tuned initial; sweep: tuned)")
+    ap.add_argument("--gains", nargs="+", choices=["tuned", "robust", "initial"], help="(tuned initial; sweep: tuned)")
     ap.add_argument("--tuned", default=str(TUNED_YAML), help="parameter YAML of the tuned gains")
+    ap.add_argument("--robust", default=str(ROBUST_YAML), help="parameter YAML of the robust gains (--gains robust)")
+    ap.add_argument("--seeds", type=int, default=10, help="terrain seeds of reading (c) of terrain_* conditions (10)")
     ap.add_argument("--readings", nargs="+", choices=["a", "b", "c"], help="(a b c; sweep: c)")
     ap.add_argument("--components", default="0,1,2,3,4,5,6,7,8", help="velocity components of reading (a)")
     ap.add_argument("--set", choices=sorted(SETS), default="main",
@@ -485,7 +517,7 @@ def main(argv=None) -> int:
         print(f"robustness: --components must be indices 0..8, got {args.components!r}", file=sys.stderr)
         return 2
     conditions = [CONDITION_BY_NAME[n] for n in args.conditions]
-    jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps)
+    jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps, args.seeds)
     # the long (tuned, completing) walks first, so the pool does not end on one straggler
     jobs.sort(key=lambda j: (j[1] != "tuned", not CONDITION_BY_NAME[j[0]].sampled))
     settings = {"steps": args.steps, "tuned_gains": os.path.relpath(args.tuned, REPO), "tuned_sha256": _file_sha256(args.tuned),
@@ -502,7 +534,7 @@ def main(argv=None) -> int:
           f"{len(todo)} to run on {where} {args.workers} processes".replace("  ", " "), flush=True)
     try:
         for i, w in enumerate(run_jobs(todo, run_walk, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                                       initializer=_init_worker, initargs=(args.tuned,), module="robustness"), 1):
+                                       initializer=_init_worker, initargs=(args.tuned, args.robust), module="robustness"), 1):
             results.add(w)
             tag = "all 9" if w["component"] is None else f"dq[{w['component']}]"
             print(progress_line(i, len(todo), t0,
@@ -550,6 +582,8 @@ def main(argv=None) -> int:
         "ground_step_index": GROUND_STEP_INDEX,
         "walk_rtol": WALK_RTOL,
         "tuned_gains": os.path.relpath(args.tuned, REPO),
+        "robust_gains": os.path.relpath(args.robust, REPO) if "robust" in args.gains else None,
+        "seeds": args.seeds,
         "set": args.set,
         "readings": args.readings,
         "linear_prediction": linear,
