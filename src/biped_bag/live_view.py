@@ -8,8 +8,9 @@ Command line (``biped-run --foxglove [PORT]`` and ``run_walking.sh --foxglove [P
 Then open Foxglove (the desktop app or the web app), "Open connection" -> "Foxglove WebSocket",
 ``ws://localhost:8765`` (``docs/bags.md``); ``ros2_ws/foxglove_layout.json`` is the layout for it.
 
-It is the recorder (:class:`biped_bag.recorder.Recorder`: the same graph polling, QoS adaptation, raw
-subscriptions and sim-time stamps) with a Foxglove server in place of the bag writer
+It is the recorder (:class:`biped_bag.recorder.Recorder`: the same graph polling, raw subscriptions and
+sim-time stamps; its subscriptions best effort, so that a slow viewer never makes the graph's reliable
+publishers wait) with a Foxglove server in place of the bag writer
 (:class:`FoxgloveSink`, on ``foxglove-sdk``): every topic of the graph becomes a channel whose schema is
 the topic's full ``ros2msg`` definition (the one a bag stores) and whose messages are the CDR bytes as
 DDS delivered them, never decoded or re-encoded, at their sim time (``--wall-time``: the reception time).
@@ -98,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default=DEFAULT_HOST, help=f"interface to bind ({DEFAULT_HOST}; 0.0.0.0 serves other machines)")
     p.add_argument("--wall-time", action="store_true", help="stamp messages with their reception time instead of their sim time")
     p.add_argument("--poll-period", type=float, default=0.1, help="graph polling period, s (0.1)")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="rclpy executor: 'events' (EventsExecutor, fastest; default) or 'single' (SingleThreadedExecutor)")
     return p
 
 
@@ -112,7 +115,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(["biped-live-view", *argv])[1:])
-    options = RecorderOptions(poll_period=args.poll_period, parameter_snapshot=False, use_sim_time=not args.wall_time, depth=100)
+    options = RecorderOptions(poll_period=args.poll_period, parameter_snapshot=False, use_sim_time=not args.wall_time, depth=100,
+                              best_effort=True)
     try:
         options.validate()
         if not 0 <= args.port <= 65535:
@@ -127,7 +131,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     node = executor = None
     try:
         node = Recorder(sink, options, node_name=NODE_NAME, use_message_info=False)
-        executor = SingleThreadedExecutor()
+        if args.executor == "events":
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)

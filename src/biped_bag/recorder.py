@@ -88,6 +88,9 @@ class RecorderOptions:
     parameter_snapshot: bool = True
     snapshot_timeout: float = DEFAULT_SNAPSHOT_TIMEOUT
     use_sim_time: bool = False
+    #: Subscribe best effort whatever the publishers offer (the live view: a slow viewer must never make a
+    #: reliable publisher wait; a bag needs reliable).
+    best_effort: bool = False
 
     def validate(self) -> None:
         """Raise :class:`BagArgumentError` for out-of-range values."""
@@ -107,7 +110,7 @@ class RecorderOptions:
                 raise BagArgumentError(f"--topics: {t!r} is not an absolute topic name (write '/{t}')")
 
 
-def subscription_qos(offered: Sequence[Any], depth: int) -> Any:
+def subscription_qos(offered: Sequence[Any], depth: int, best_effort: bool = False) -> Any:
     """The QoS to request so that every offering publisher matches (rosbag2's adaptation).
 
     Parameters
@@ -116,10 +119,12 @@ def subscription_qos(offered: Sequence[Any], depth: int) -> Any:
         The publishers' profiles.
     depth : int
         Keep-last depth of the subscription.
+    best_effort : bool
+        Best effort even when every publisher is reliable.
     """
     from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
 
-    all_reliable = bool(offered) and all(p.reliability == QoSReliabilityPolicy.RELIABLE for p in offered)
+    all_reliable = not best_effort and bool(offered) and all(p.reliability == QoSReliabilityPolicy.RELIABLE for p in offered)
     all_latched = bool(offered) and all(p.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
         history=QoSHistoryPolicy.KEEP_LAST,
@@ -276,7 +281,7 @@ class Recorder(Node):
             self._skipped.add(name)
             return
         offered = [p.qos_profile for p in pubs]
-        qos = subscription_qos(offered, self._opts.depth)
+        qos = subscription_qos(offered, self._opts.depth, self._opts.best_effort)
         key = self._writer.add_topic(name, type_name, [qos_to_dict(p) for p in offered])
         self._subs[name] = self.create_subscription(msg_class, name, self._make_callback(key, type_name), qos, raw=True)
         self._sub_qos[name] = qos
