@@ -203,7 +203,7 @@ class LocalControllerNode(Node):
             period_ns=self._period_ns, clock=clock, message_error=MessageError,
         )  # fmt: skip
         self._sync = self.shell.sync
-        # fast_decode: read-only message views from the CDR bytes (biped_ros.cdr): cheaper per tick
+        # fast_decode: read-only message views from the CDR bytes (biped_bag.cdr): cheaper per tick
         self._subscriptions_in = [
             create_subscription(self, t, self._input_handler(t.name), best_effort=self.best_effort_inputs, fast_decode=True) for t in topics
         ]
