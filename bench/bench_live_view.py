@@ -6,7 +6,10 @@ Each pair runs the same walk twice, in random order: once plain, once with ``--f
 client connected (``websockets`` speaking the Foxglove protocol: it subscribes to every advertised channel
 and drains the messages, as a Foxglove window would). The figure is the ratio of the loop's wall seconds
 per sim second (``RunSummary.wall_per_sim``, discovery excluded) with / without, per pair (the two runs of a
-pair see the same machine load), and its median. ``--no-bag`` in both, so only the live view differs.
+pair see about the same machine load), and its median; and, steadier on a shared machine, the ratio of the
+CPU seconds the whole run used (biped-run and every node, ``RUSAGE_CHILDREN``) per sim second: the work the
+bridge adds, whatever the other load. The client (a thread of this process) is not counted. ``--no-bag`` in
+both, so only the live view differs.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import json
 import os
 import platform
 import random
+import resource
 import statistics
 import subprocess
 import sys
@@ -84,8 +88,11 @@ def one_run(steps: int, port: int | None, domain: int) -> dict:
             client.start()
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         t0 = time.perf_counter()
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         r = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         total = time.perf_counter() - t0
+        cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)  # biped-run and every node it reaped
         stop.set()
         if client is not None:
             client.join(10)
@@ -93,7 +100,8 @@ def one_run(steps: int, port: int | None, domain: int) -> dict:
             raise RuntimeError(f"biped-run failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
         s = json.loads(summary.read_text())
     out = {"foxglove": port is not None, "ticks": s["ticks"], "sim_time_s": s["sim_time"], "wall_time_s": s["wall_time"],
-           "wall_per_sim": s["wall_time"] / s["sim_time"], "process_wall_s": total}
+           "wall_per_sim": s["wall_time"] / s["sim_time"], "process_wall_s": total, "cpu_s": cpu,
+           "cpu_per_sim": cpu / s["sim_time"]}
     if client is not None:
         out.update(client_messages=client.messages, client_channels=client.channels, client_error=client.error)
     return out
@@ -119,17 +127,22 @@ def main(argv=None) -> int:
             extra = f", client got {r['client_messages']} messages on {r['client_channels']} channels" if port else ""
             print(f"  pair {i + 1}: {'with' if port else 'without'} live view: {r['wall_per_sim']:.2f} wall s per sim s{extra}", flush=True)
         runs["ratio"] = runs["with"]["wall_per_sim"] / runs["without"]["wall_per_sim"]
+        runs["cpu_ratio"] = runs["with"]["cpu_per_sim"] / runs["without"]["cpu_per_sim"]
         pairs.append(runs)
-        print(f"  pair {i + 1}: ratio {runs['ratio']:.3f}", flush=True)
+        print(f"  pair {i + 1}: wall ratio {runs['ratio']:.3f}, CPU ratio {runs['cpu_ratio']:.3f} "
+              f"({runs['without']['cpu_per_sim']:.2f} -> {runs['with']['cpu_per_sim']:.2f} CPU s per sim s)", flush=True)
     ratios = [p["ratio"] for p in pairs]
+    cpu_ratios = [p["cpu_ratio"] for p in pairs]
     doc = {"meta": {"command": " ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
                     "git_commit": subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip(),
                     "host": platform.node(), "cpus": os.cpu_count(), "load_avg": os.getloadavg(), "steps": args.steps},
-           "pairs": pairs, "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios)}
+           "pairs": pairs, "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
+           "cpu_ratio_median": statistics.median(cpu_ratios)}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(doc, indent=1))
     print(f"live view: wall s per sim s with / without = {statistics.median(ratios):.3f} (median of {len(ratios)} pairs; "
-          f"{min(ratios):.3f}..{max(ratios):.3f}); wrote {args.json}")
+          f"{min(ratios):.3f}..{max(ratios):.3f}); CPU s per sim s with / without = {statistics.median(cpu_ratios):.3f}; "
+          f"wrote {args.json}")
     return 0
 
 

@@ -74,6 +74,10 @@ class FoxgloveSink:
         self._channels.append(fg.Channel(name, schema=schema, message_encoding=SERIALIZATION_FORMAT))
         return len(self._channels) - 1
 
+    def active(self, key: int) -> bool:
+        """A client is subscribed to topic ``key`` (the recorder skips the message otherwise)."""
+        return self._channels[key].has_sinks()
+
     def write(self, key: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None, sequence: int = 0,
               receive_ns: int | None = None) -> None:
         """Send one message to the subscribed clients (nothing when none is)."""

@@ -233,7 +233,12 @@ class Recorder(Node):
         stamp_of = stamp_reader(type_name, message_definition(type_name))
         is_clock = type_name == CLOCK_TYPE
 
+        # a sink that can say nobody listens (the live view without a client) skips the message early
+        active = getattr(self._writer, "active", None)
+
         def on_message(data: bytes, info: Any = None) -> None:
+            if active is not None and not is_clock and not active(key):
+                return
             t = stamp_of(data) if stamp_of is not None else None
             if t is None:
                 t = clock[0]

@@ -192,6 +192,13 @@ def test_recorded_run_reads_in_rosbags_and_mcap_ros2(recorded_run, tmp_path):
 
     from .readers import check_bag_reads_everywhere
 
+    bag = open_bag(recorded_run["bag"])
+    from biped_bag.cdr import decode_joint_state
+
+    # a lockstep bag is on sim time: each message logged at its stamp, so the duration is sim time
+    stamps = [(log, decode_joint_state(data).header.stamp) for _t, log, data in bag.messages(["/biped/state"], raw=True)]
+    assert stamps and all(log == st.sec * 1_000_000_000 + st.nanosec for log, st in stamps[1:])  # tick 0: stamp 0 -> log 0
+    assert bag.info.starting_time_ns == 0 and bag.info.duration_ns >= stamps[-1][0]
     n = check_bag_reads_everywhere(recorded_run["bag"])
     assert n > 1000 and open_bag(recorded_run["bag"]).info.topic("/recorder/parameters").message_count >= 3
     print(f"\nrosbags and mcap_ros2 read all {n} messages of the run's bag")
