@@ -38,10 +38,9 @@ from .controllers import OrbitDecoupling, error_jacobian_q, orbit_decoupling
 from .dynamics import stance_acceleration, stance_jacobians
 from .gains import N_XI, N_XI_PER_STANCE, LocalGains, xi_from_gains
 from .gait import Gait
-from .gait_design import solve_step
 from .impact import guard_gradient, impact_jacobian
 from .kinematics import phase, phase_hessian_term, thigh_angle_jacobian
-from .layout import HUMAN, NQ, NX, PROSTHESIS, Stance, mirror_u, mirror_x
+from .layout import HUMAN, NQ, NX, PROSTHESIS, Stance
 from .model import BipedModel
 
 SUBSYSTEMS = (HUMAN, PROSTHESIS)
@@ -170,14 +169,12 @@ def linearize_orbit(model: BipedModel, gait: Gait, *, n_steps: int = 1000, n_coa
     t0 = time.perf_counter()
     ws = model.create_workspace()
     dec = orbit_decoupling(model, gait)
-    T = gait.design.period
-    st = solve_step(model, ws, gait.design, gait.spec.h_final, n_samples=n_coarse)
-    t_c = st.t
-    grid = np.linspace(0.0, T, 2 * n_steps + 1)
     phases = {}
-    for stance in (Stance.RIGHT, Stance.LEFT):
-        xs = st.x if stance is Stance.RIGHT else mirror_x(st.x)
-        us = st.u if stance is Stance.RIGHT else mirror_u(st.u)
+    for k, stance in enumerate((Stance.RIGHT, Stance.LEFT)):
+        # The left step is the mirror of the right one for a symmetric gait, its own design otherwise.
+        t_c, xs, us = gait.step_solution(model, ws, stance, n_coarse)
+        T = float(gait.periods[k])
+        grid = np.linspace(0.0, T, 2 * n_steps + 1)
         pts = [_orbit_point_data(model, ws, gait, dec, stance, x, u) for x, u in zip(xs, us)]
 
         def interp(values):
@@ -328,9 +325,10 @@ class JacobianResult:
         return float(np.max(np.abs(self.eigenvalues)))
 
 
-def section_basis(lin: OrbitLinearization) -> np.ndarray:
-    """Orthonormal basis (18, 17) of the tangent space of the right-stance section at x*."""
-    ph = lin.phases[Stance.LEFT]
+def section_basis(lin: OrbitLinearization, stance: Stance = Stance.RIGHT) -> np.ndarray:
+    """Orthonormal basis (18, 17) of the tangent space of the ``stance`` section (start of that stance
+    phase) on the orbit: the range of the impact into it."""
+    ph = lin.phases[Stance.LEFT if stance is Stance.RIGHT else Stance.RIGHT]
     M = ph.reset @ ph.saltation
     U, s, _ = np.linalg.svd(M)
     return U[:, :NX - 1]
