@@ -68,7 +68,9 @@ class BipedJacobian:
         from biped_core.poincare import section_basis
 
         self.V_R = section_basis(self.lin)
-        self.V_L = MIRROR_X @ self.V_R  # the left-stance section is the mirror image of the right one
+        # The left-stance section is the mirror image of the right one on a symmetric gait; an asymmetric
+        # (two-step) gait has its own.
+        self.V_L = MIRROR_X @ self.V_R if self.lin.gait.symmetric else section_basis(self.lin, Stance.LEFT)
         self._key = None
         self._val = None
         if self.T is None:

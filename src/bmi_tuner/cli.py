@@ -43,7 +43,12 @@ def main(argv=None) -> int:
     p.add_argument("--no-proof", action="store_true", help="skip the closed-loop simulations")
     p.add_argument("--no-basin", action="store_true", help="skip the basin bisections")
     p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="tuned gains YAML")
+    p.add_argument("--subject", type=Path, default=None,
+                   help="subject/device YAML (ros2_ws/subjects/); the gait must be designed for it")
+    p.add_argument("--allow-subject-mismatch", action="store_true",
+                   help="deliberate mismatch test: tune a gait designed for another subject")
+    p.add_argument("--out", type=Path, default=None,
+                   help="tuned gains YAML (default ros2_ws/config/tuned.yaml; tuned_<subject>.yaml with --subject)")
     p.add_argument("--json", type=Path, default=None, help="JSON report")
     args = p.parse_args(argv)
 
@@ -57,13 +62,19 @@ def main(argv=None) -> int:
     from .algorithm import format_record
     from .biped import refine_biped, tune_biped
 
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
     try:
         gait = Gait.load(args.gait)
-    except GaitFileError as exc:
+        subject = subject_or_default(args.subject)
+        check_subject_match(gait.subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+    except (GaitFileError, SubjectMismatchError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.out is None:
+        args.out = DEFAULT_OUT if args.subject is None else DEFAULT_OUT.with_name(f"tuned_{subject.name}.yaml")
     gait_path = args.gait or default_gait_path()
-    model = build_model()
+    model = build_model(subject)
     t0 = time.perf_counter()
     lin = linearize_orbit(model, gait)
     print(f"orbit linearization: {lin.build_s:.1f} s (once per gait)")
@@ -87,6 +98,7 @@ def main(argv=None) -> int:
         "k0": args.k0,
         "k1": args.k1,
         "gait": str(gait_path),
+        "subject": subject.as_dict(),
         "rho_initial": tuning.rho_initial,
         "rho_final": tuning.rho_final,
         "status": res.status,
@@ -122,7 +134,8 @@ def main(argv=None) -> int:
         if ref.spectral_radius < tuning.rho_final:
             xi_final = ref.xi
     hum, pro = gains_from_xi(xi_final, k0=args.k0, k1=args.k1)
-    comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}:\n"
+    comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}"
+               f" for subject {subject.name} ({subject.fingerprint()}):\n"
                f"rho(A) {tuning.rho_initial:.4f} -> {jacobian(lin, xi_final, k0=args.k0, k1=args.k1).spectral_radius:.4f}")
     out = write_gains_yaml(args.out, hum, pro, comment)
     bmi_out = write_gains_yaml(args.out.with_name(args.out.stem + "_bmi" + args.out.suffix), *gains_from_xi(xi_bmi, k0=args.k0, k1=args.k1),

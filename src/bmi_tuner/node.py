@@ -110,7 +110,7 @@ class BmiTunerNode(Node):
         else:
             log.info(f"tuning now: the paper's iterative BMI from xi0 on {p['gait_file'] or 'the shipped gait'} (minutes)")
             self.tuned = tune_now(
-                p["gait_file"] or None, k0=p["tune.k0"], k1=p["tune.k1"], max_iter=int(p["tune.max_iter"]),
+                p["gait_file"] or None, subject_file=p["subject_file"] or None, k0=p["tune.k0"], k1=p["tune.k1"], max_iter=int(p["tune.max_iter"]),
                 target=p["tune.target"], refine=bool(p["tune.refine"]), refine_time=p["tune.refine_time"],
                 progress=lambda line: log.info(line),
             )  # fmt: skip
@@ -137,6 +137,7 @@ class BmiTunerNode(Node):
             ("source", "cache", "where the gains come from: cache (gains_file, written by bmi-tune) or tune (run the BMI now)"),
             ("gains_file", "", f"parameter YAML of the tuned gains (source cache; empty: {DEFAULT_TUNED_FILE})"),
             ("gait_file", "", "gait to tune on (source tune; empty: the shipped gait)"),
+            ("subject_file", "", "subject/device YAML the gait was designed for (source tune; empty: today's subject)"),
             ("tune_after_steps", 0, "0: push as soon as the controllers are found; N >= 1: the tuned gains take effect at the impact that ends step N"),
             ("targets", list(CONTROLLER_NODES), "controller nodes to set the gains on"),
             ("service_timeout", 30.0, "s to wait for the controllers' parameter services"),

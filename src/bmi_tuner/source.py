@@ -75,6 +75,7 @@ def load_cached(path: str | Path | None = None) -> TunedGains:
 def tune_now(
     gait_file: str | Path | None = None,
     *,
+    subject_file: str | Path | None = None,
     k0: float = 900.0,
     k1: float = 60.0,
     max_iter: int = 10,
@@ -94,6 +95,8 @@ def tune_now(
         If the BMI stops without reaching ``target``.
     biped_core.errors.GaitFileError
         If the gait file does not load.
+    biped_core.subject.SubjectMismatchError
+        If the gait was designed for another subject than ``subject_file`` (default: today's subject).
     """
     from biped_core.gait import Gait
     from biped_core.gains import gains_from_xi
@@ -105,8 +108,12 @@ def tune_now(
 
     t0 = time.perf_counter()
     say = progress or (lambda _line: None)
+    from biped_core.subject import check_subject_match, subject_or_default
+
     gait = Gait.load(gait_file or None)
-    lin = linearize_orbit(build_model(), gait)
+    subject = subject_or_default(subject_file or None)
+    check_subject_match(gait.subject, subject, what="the tuner's subject_file")
+    lin = linearize_orbit(build_model(subject), gait)
     say(f"orbit linearization: {lin.build_s:.1f} s")
     tuning = tune_biped(lin, k0=k0, k1=k1, max_iter=max_iter, target=target, progress=lambda r: say(format_record(r)))
     res = tuning.result
