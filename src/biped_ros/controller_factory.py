@@ -60,10 +60,14 @@ class ControllerSettings:
     gait_file : str
         Path of the gait (periodic orbit) file; used by the output-zeroing controller, ignored by
         the joint PD baseline. Default ``""``.
+    subject_file : str
+        Subject/device YAML (:mod:`biped_core.subject`) of the controller's model; the gait must have been
+        designed for it. Default ``""`` (today's subject).
     """
 
     control_period: float = 1e-3
     gait_file: str = ""
+    subject_file: str = ""
 
     def __post_init__(self):
         if not (np.isfinite(self.control_period) and self.control_period > 0):
@@ -94,24 +98,30 @@ def make_controller(subsystem: Subsystem, gains: LocalGains, settings: Controlle
     """
     if gains.subsystem != subsystem.name:
         raise ParameterError(f"gains are for the {gains.subsystem} controller, not the {subsystem.name} one")
-    gait, decoupling = orbit_data(settings.gait_file)
+    gait, decoupling = orbit_data(settings.gait_file, settings.subject_file)
     return OutputZeroingController(subsystem, gains, gait, decoupling)
 
 
 @functools.lru_cache(maxsize=4)
-def orbit_data(gait_file: str = ""):
-    """(gait, decoupling splines) of a gait file, loaded once per process ("" = the shipped gait).
+def orbit_data(gait_file: str = "", subject_file: str = ""):
+    """(gait, decoupling splines) of a gait file on the model of a subject file, loaded once per process
+    ("" = the shipped gait, today's subject).
 
     Raises
     ------
     biped_core.errors.GaitFileError
         If the file is missing or malformed (the node stops at start-up with that message).
+    biped_core.subject.SubjectMismatchError
+        If the gait was designed for another subject.
     """
     from biped_core.gait import Gait
     from biped_core.model import build_model
+    from biped_core.subject import check_subject_match, subject_or_default
 
     gait = Gait.load(gait_file or None)
-    return gait, orbit_decoupling(build_model(), gait)
+    subject = subject_or_default(subject_file or None)
+    check_subject_match(gait.subject, subject, what="the controller's subject_file")
+    return gait, orbit_decoupling(build_model(subject), gait)
 
 
 def joint_pd_baseline(subsystem: Subsystem, gains: LocalGains) -> JointPDController:

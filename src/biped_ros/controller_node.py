@@ -98,6 +98,7 @@ WATCHDOG_PERIOD = 0.01
 SETTINGS = {
     "control_period": (float, 1e-3, "control period of the simulator, s (for the gain checks and stale-command stamps)"),
     "gait_file": (str, "", "gait file of the output-zeroing controller (empty: the shipped gait)"),
+    "subject_file": (str, "", "subject/device YAML the gait was designed for (empty: today's subject); a mismatch is refused"),
     "stats_file": (str, "", "at exit, write tick statistics and publish counts as JSON to this path (empty: do not)"),
     "safe_damping": (float, DEFAULT_SAFE_DAMPING, f"joint damping of the safe command u = -d dq, N m s/rad, in [0, {MAX_SAFE_DAMPING:g}]"),
     "input_timeout": (float, DEFAULT_INPUT_TIMEOUT, f"wall seconds without input before the node holds the safe command (0: never), <= {MAX_INPUT_TIMEOUT:g}"),
@@ -173,7 +174,8 @@ class LocalControllerNode(Node):
         self.input_timeout = _finite_in("input_timeout", values["input_timeout"], 0.0, MAX_INPUT_TIMEOUT, "s")
         self.diagnostics_period = diag_period = _finite_in("diagnostics_period", values["diagnostics_period"], 0.0, 3600.0, "s")
         try:
-            self.settings = ControllerSettings(control_period=float(values["control_period"]), gait_file=str(values["gait_file"]))
+            self.settings = ControllerSettings(control_period=float(values["control_period"]), gait_file=str(values["gait_file"]),
+                                               subject_file=str(values["subject_file"]))
             self._period_ns = period_ns(self.settings.control_period)
         except ValueError as err:
             raise ParameterError(f"control_period: {err}") from None

@@ -177,10 +177,12 @@ def tuner_command(args, result_path: str) -> tuple[str, list[str]]:
         "-p", f"result_file:={result_path}",
         "-p", f"service_timeout:={float(args.startup_timeout)!r}",
         "-p", f"source:={'tune' if args.tune_live else 'cache'}",
-        "-p", f"gains_file:={GAIN_FILES['tuned']}",
+        "-p", f"gains_file:={subject_tuned_gains(args)}",
     ]  # fmt: skip
     if args.gait:
         ros += ["-p", f"gait_file:={os.path.abspath(args.gait)}"]
+    if getattr(args, "subject", None):
+        ros += ["-p", f"subject_file:={os.path.abspath(args.subject)}"]
     return TUNER_NODE, [sys.executable, "-m", NODE_MODULES[TUNER_NODE], *ros]
 
 
@@ -237,7 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(xi0 from physical intuition) or a parameter YAML FILE for the controllers (/human_controller:, "
         "/prosthesis_controller: or /**)",
     )
-    p.add_argument("--gait", metavar="FILE", help="gait file for the controllers (their gait_file parameter)")
+    p.add_argument("--gait", metavar="FILE", help="gait file for the simulator and the controllers (their gait_file parameter)")
+    p.add_argument("--subject", metavar="FILE",
+                   help="subject/device YAML (ros2_ws/subjects/): the simulator, both controllers and the tuner use its model; "
+                   "the gait defaults to FILE's sibling STEM.gait.npz and '--gains tuned' to ros2_ws/config/tuned_NAME.yaml")
     p.add_argument(
         "--perturb-deg-s", type=float, default=None,
         help=f"amplitude of the initial velocity perturbation at x*, deg/s (default {DEFAULT_PERTURB_DEG_S:g}, the paper's "
@@ -338,6 +343,8 @@ def controller_parameter_sections(args) -> dict[str, dict]:
     overrides = {"control_period": float(args.period)}
     if args.gait:
         overrides["gait_file"] = os.path.abspath(args.gait)
+    if getattr(args, "subject", None):
+        overrides["subject_file"] = os.path.abspath(args.subject)
     out = {}
     path = gains_file(args.gains)
     for node, sub in ((HUMAN_NODE, HUMAN), (PROSTHESIS_NODE, PROSTHESIS)):
@@ -353,6 +360,49 @@ def controller_parameter_sections(args) -> dict[str, dict]:
             values.update(overrides)
             out[node] = values
     return out
+
+
+def subject_gait_file(subject_file: str) -> Path:
+    """The gait designed for a subject file: its sibling ``STEM.gait.npz`` (``biped-gait design --subject FILE
+    --out ros2_ws/subjects/STEM.gait.npz``)."""
+    p = Path(subject_file)
+    return p.with_name(p.stem + ".gait.npz")
+
+
+def subject_tuned_gains(args) -> Path:
+    """The tuned gains of ``--subject`` (``bmi-tune --subject FILE`` writes ros2_ws/config/tuned_NAME.yaml);
+    today's tuned.yaml without ``--subject``."""
+    if not getattr(args, "subject", None):
+        return GAIN_FILES["tuned"]
+    from biped_core.subject import load_subject
+
+    return GAIN_FILES["tuned"].with_name(f"tuned_{load_subject(args.subject).name}.yaml")
+
+
+def resolve_subject(args) -> None:
+    """With ``--subject``: default ``--gait`` to the subject's gait and ``--gains tuned`` to its tuned gains,
+    and refuse a gait designed for another subject (``ValueError`` with the fix)."""
+    from biped_core.errors import GaitFileError
+    from biped_core.gait import Gait
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
+    try:
+        subject = subject_or_default(args.subject)
+    except (ValueError, FileNotFoundError) as err:
+        raise ValueError(f"--subject: {err}") from None
+    if args.subject and not args.gait and subject_gait_file(args.subject).is_file():
+        args.gait = str(subject_gait_file(args.subject))
+    try:
+        gait = Gait.load(args.gait)
+        check_subject_match(gait.subject, subject, what="--subject")
+    except (GaitFileError, SubjectMismatchError) as err:
+        raise ValueError(f"--gait: {err}") from None
+    if args.subject and args.gains == "tuned":
+        tuned = subject_tuned_gains(args)
+        if not tuned.is_file():
+            raise ValueError(f"--subject {args.subject}: no tuned gains {tuned}; run bmi-tune --subject {args.subject} "
+                             f"--gait {args.gait} (or pass --gains initial|FILE)")
+        args.gains = str(tuned)
 
 
 def gains_file(gains: str):
@@ -388,6 +438,10 @@ def node_commands(args, summary_path: str, wait_for: list[str], params_file: str
         "-p", f"startup_timeout:={float(args.startup_timeout)!r}",
         "-p", f"lockstep_timeout:={float(args.lockstep_timeout)!r}",
     ]  # fmt: skip
+    if args.gait:
+        sim_args += ["-p", f"gait_file:={os.path.abspath(args.gait)}"]
+    if getattr(args, "subject", None):
+        sim_args += ["-p", f"subject_file:={os.path.abspath(args.subject)}"]
     if wait_for:
         sim_args += ["-p", "wait_for_nodes:=[" + ", ".join(f"'{n}'" for n in wait_for) + "]"]
     if wait_for_subscribers:
@@ -434,6 +488,7 @@ def check_arguments(args) -> None:
     if args.bag and os.path.exists(args.bag) and (not os.path.isdir(args.bag) or os.listdir(args.bag)):
         raise ValueError(f"--bag {args.bag!r} exists and is not an empty directory")
     netns_assignments(args.netns)
+    resolve_subject(args)
     if args.gait:
         from biped_core.errors import GaitFileError
         from biped_core.gait import Gait

@@ -59,13 +59,15 @@ from biped_core.model import build_model
 from biped_core.simulate import HybridState, SimOptions, advance
 from biped_core.visual import head_length, robot_geometry
 from biped_ros import graph
-def orbit_start(gait_file: str, stance_name: str) -> np.ndarray:
-    """The gait's state at the start of a right (x*) or left (mirror of x*) stance phase."""
+def orbit_start(gait_file: str, stance_name: str, subject_file: str = "") -> np.ndarray:
+    """The gait's state at the start of a right (x*) or left stance phase (the mirror of x* for a
+    symmetric gait); refuses a gait designed for another subject than ``subject_file``."""
     from biped_core.gait import Gait
-    from biped_core.layout import mirror_x
+    from biped_core.subject import check_subject_match, subject_or_default
 
-    x = Gait.load(gait_file or None).x_star
-    return x if stance_name != "left" else mirror_x(x)
+    gait = Gait.load(gait_file or None)
+    check_subject_match(gait.subject, subject_or_default(subject_file or None), what="the simulator's subject_file")
+    return gait.start_state(Stance.LEFT if stance_name == "left" else Stance.RIGHT)
 
 
 from biped_ros.conversions import (
@@ -171,7 +173,10 @@ class BipedSimNode(Node):
         if self.steps < 1:
             raise ParameterError(f"steps must be >= 1, got {self.steps}")
         if p["initial_state"] is None or len(p["initial_state"]) == 0:
-            x0 = orbit_start(p["gait_file"], p["initial_stance"])
+            try:
+                x0 = orbit_start(p["gait_file"], p["initial_stance"], p["subject_file"])
+            except ValueError as err:  # GaitFileError, SubjectMismatchError
+                raise ParameterError(str(err)) from None
         else:
             x0 = np.asarray(p["initial_state"], dtype=float)
         if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
@@ -211,7 +216,13 @@ class BipedSimNode(Node):
         #: Publish /biped/markers on every this many ticks (0: never).
         self.marker_every = max(1, round(1.0 / (markers_rate * self.dt))) if markers_rate > 0 else 0
 
-        self.model = build_model()
+        from biped_core.subject import subject_or_default
+
+        try:
+            self.subject = subject_or_default(p["subject_file"] or None)
+        except (ValueError, FileNotFoundError) as err:
+            raise ParameterError(f"subject_file: {err}") from None
+        self.model = build_model(self.subject)
         self.ws = self.model.create_workspace()
         self.options = SimOptions()
         self.state = HybridState(0.0, x_start, self.stance0)
@@ -247,6 +258,7 @@ class BipedSimNode(Node):
     def _declare_parameters(self) -> dict:
         specs = [
             ("gait_file", "", "gait file whose fixed point x* is the default initial state (empty: the shipped gait)"),
+            ("subject_file", "", "subject/device YAML of the simulated body (empty: today's subject); the gait must be designed for it"),
             ("mode", "lockstep", "lockstep (deterministic: wait for both commands of each tick) or realtime"),
             ("control_period", 1e-3, "control period, s (a whole number of nanoseconds)"),
             ("steps", 10, "stop after this many impacts (steps), >= 1"),
