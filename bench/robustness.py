@@ -179,13 +179,16 @@ assert len(CONDITION_BY_NAME) == len(CONDITIONS) + len(SWEEP_CONDITIONS), "condi
 _W: dict = {}
 
 
-def _init_worker(tuned_path: str):
+def _init_worker(tuned_path: str, subject_path=None, gait_path=None, plant_subject_path=None):
     from biped_core.controllers import orbit_decoupling
     from biped_core.gait import Gait
     from biped_core.model import build_model
+    from biped_core.subject import subject_or_default
 
-    _W["model"] = build_model()
-    _W["gait"] = Gait.load()
+    _W["subject"] = subject_or_default(subject_path)
+    _W["plant_subject"] = subject_or_default(plant_subject_path) if plant_subject_path else _W["subject"]
+    _W["model"] = build_model(_W["subject"])
+    _W["gait"] = Gait.load(gait_path)
     _W["dec"] = orbit_decoupling(_W["model"], _W["gait"])
     _W["tuned_path"] = tuned_path
     _W["plants"] = {}
@@ -199,11 +202,13 @@ def _gains(name: str):
 
 
 def _plant(cond: Condition):
-    from biped_core.model import BodyParameters, build_model
+    from biped_core.model import build_model
 
     key = (cond.prosthesis_mass_scale, cond.human_mass_scale)
     if key not in _W["plants"]:
-        _W["plants"][key] = build_model(BodyParameters(prosthesis_mass_scale=key[0], human_mass_scale=key[1]))
+        subject = _W["plant_subject"]
+        _W["plants"][key] = build_model(subject.body_parameters(prosthesis_mass_scale=key[0], human_mass_scale=key[1]),
+                                        subject=subject)
     return _W["plants"][key]
 
 
@@ -392,7 +397,7 @@ def markdown_tables(rows: list[dict], n_steps: int, n_a: int, readings=("a", "b"
     return "\n".join(out)
 
 
-def linear_prediction(tuned_path) -> dict:
+def linear_prediction(tuned_path, subject_path=None, gait_path=None) -> dict:
     """rho(A) and the largest ||A^k|| of the linearized two-step map for both gain sets (nominal model)."""
     from biped_core.gait import Gait
     from biped_core.gains import initial_gains, xi_from_gains
@@ -401,7 +406,9 @@ def linear_prediction(tuned_path) -> dict:
     from biped_core.poincare import jacobian, linearize_orbit
     from biped_core.verification import max_transient_gain
 
-    lin = linearize_orbit(build_model(), Gait.load())
+    from biped_core.subject import subject_or_default
+
+    lin = linearize_orbit(build_model(subject_or_default(subject_path)), Gait.load(gait_path))
     out = {}
     for name, (h, p) in (("tuned", load_gains_yaml(tuned_path)), ("initial", initial_gains())):
         J = jacobian(lin, xi_from_gains(h, p), k0=h.k0, k1=h.k1)
@@ -433,6 +440,10 @@ def build_parser():
                     "robustness_sweep.json for --set sweep)")
     ap.add_argument("--markdown", help="also write the tables to this file")
     ap.add_argument("--no-linear", action="store_true", help="skip the linearized rho(A) (~10 s)")
+    ap.add_argument("--subject", help="subject/device YAML the controllers (and, by default, the plant) are built for")
+    ap.add_argument("--gait", help="gait .npz (default: the shipped one); must be designed for --subject")
+    ap.add_argument("--plant-subject", help="a mismatch test: the PLANT is this subject (the controllers keep --subject's model)")
+    ap.add_argument("--allow-subject-mismatch", action="store_true", help="run a gait designed for another subject than --subject")
     return ap
 
 
@@ -463,6 +474,17 @@ def main(argv=None) -> int:
     except ValueError:
         print(f"robustness: --components must be indices 0..8, got {args.components!r}", file=sys.stderr)
         return 2
+    from biped_core.gait import Gait
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
+    try:
+        subject = subject_or_default(args.subject)
+        gait_subject = Gait.load(args.gait).subject
+        check_subject_match(gait_subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+        plant_subject = subject_or_default(args.plant_subject) if args.plant_subject else subject
+    except (SubjectMismatchError, ValueError, FileNotFoundError) as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
     conditions = [CONDITION_BY_NAME[n] for n in args.conditions]
     jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps)
     # the long (tuned, completing) walks first, so the pool does not end on one straggler
@@ -471,7 +493,7 @@ def main(argv=None) -> int:
     print(f"robustness: {len(jobs)} walks of {args.steps} steps on {args.workers} processes", flush=True)
     walks = []
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("fork"),
-                             initializer=_init_worker, initargs=(args.tuned,)) as pool:
+                             initializer=_init_worker, initargs=(args.tuned, args.subject, args.gait, args.plant_subject)) as pool:
         futures = {pool.submit(run_walk, j): j for j in jobs}
         for i, fut in enumerate(as_completed(futures), 1):
             w = fut.result()
@@ -483,7 +505,7 @@ def main(argv=None) -> int:
     walks.sort(key=lambda w: (args.conditions.index(w["condition"]), w["gains"], w["reading"], str(w["component"]), w["amplitude_deg_s"]))
     wall = time.perf_counter() - t0
     rows = summarize(walks, conditions, args.gains)
-    linear = None if args.no_linear else linear_prediction(args.tuned)
+    linear = None if args.no_linear else linear_prediction(args.tuned, args.subject, args.gait)
     tables = markdown_tables(rows, args.steps, 2 * len(components), args.readings)
     print(tables)
     if linear:
@@ -512,6 +534,9 @@ def main(argv=None) -> int:
         "set": args.set,
         "readings": args.readings,
         "linear_prediction": linear,
+        "subject": subject.as_dict(),
+        "plant_subject": plant_subject.as_dict(),
+        "gait": args.gait or "shipped",
     }
     doc = {"meta": meta, "conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
            "summary": rows, "walks": walks, "markdown": tables}

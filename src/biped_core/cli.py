@@ -111,7 +111,13 @@ def _gait_design(model, args) -> int:
     if args.subject is not None and args.out is None:
         return _fail("--subject needs --out GAIT.npz (the shipped gait file is today's subject's)")
     spec = DesignSpec(speed=args.speed)
-    guess = Gait.load(args.guess).design if args.guess is not None else None
+    guess = None
+    if args.guess is not None and args.guess.suffix == ".npy":  # a two-step design vector saved by an earlier run
+        from .gait_design import TwoStepDesign
+
+        guess = TwoStepDesign.unpack(np.load(args.guess), spec.degree)
+    elif args.guess is not None:
+        guess = Gait.load(args.guess).design
     if model.is_symmetric:
         print(f"subject {model.subject.name}: symmetric legs, mirror design (one step, its mirror image the other)")
         res = design_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost, progress=print)
@@ -121,8 +127,13 @@ def _gait_design(model, args) -> int:
         if guess is None:
             guess = Gait.load().design  # start from the shipped symmetric gait
         res = design_two_step_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost,
-                                   progress=print)
+                                   progress=lambda line: print(line, flush=True))
         steps = res.metrics
+        # keep the solved unknowns whatever the outcome (a later run can start from them: --guess FILE.npy)
+        keep = Path(args.out).with_suffix(".design.npy")
+        keep.parent.mkdir(parents=True, exist_ok=True)
+        np.save(keep, res.design.pack())
+        print(f"two-step design vector: {keep}")
     print(f"design: {res.status}: {res.message} ({res.wall_s:.0f} s)")
     if res.status != "converged":
         print("not writing a gait file: the design did not converge", file=sys.stderr)
@@ -148,9 +159,6 @@ def _gait_design(model, args) -> int:
             for side, s in zip(("right", "left"), steps)
         ]
     out_path = Path(args.out or default_gait_path())
-    if len(steps) == 2:  # keep the solved unknowns even if building the gait file fails
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        np.save(out_path.with_suffix(".design.npy"), res.design.pack())
     gait = Gait.from_design(model, res.design, spec, info)
     out = gait.save(out_path)
     print(f"wrote {out}")
@@ -167,16 +175,16 @@ def sim_main(argv=None) -> int:
     p.add_argument("--gains", default="initial", help="initial | FILE.yaml (ROS parameter file of both controllers)")
     p.add_argument("--perturb-deg-s", type=float, default=-2.0, help="added to every velocity component, deg/s")
     p.add_argument("--gait", type=Path, default=None)
+    _subject_args(p)
     args = p.parse_args(argv)
     from .closed_loop import decentralized_controller
     from .gait import Gait
     from .layout import NQ
-    from .model import build_model
     from .simulate import simulate
 
     try:
-        model = build_model()
         gait = Gait.load(args.gait)
+        model, _, _ = _subject_model(args, gait)
         if args.gains == "initial":
             ctrl = decentralized_controller(model, gait)
         else:
@@ -200,9 +208,26 @@ def sim_main(argv=None) -> int:
 
 
 def _mirror(gait):
-    from .layout import mirror_x
+    from .layout import Stance
 
-    return mirror_x(gait.x_star)
+    return gait.start_state(Stance.LEFT)  # the mirror of x* for a symmetric gait
+
+
+def _subject_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--subject", type=Path, default=None,
+                   help="subject/device YAML (ros2_ws/subjects/); default: today's subject")
+    p.add_argument("--allow-subject-mismatch", action="store_true",
+                   help="deliberate mismatch test: drive this subject's model with a gait designed for another")
+
+
+def _subject_model(args, gait):
+    """(model, subject, mismatch) for ``--subject``; refuses a gait designed for another subject."""
+    from .model import build_model
+    from .subject import check_subject_match, subject_or_default
+
+    subject = subject_or_default(args.subject)
+    ok = check_subject_match(gait.subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+    return build_model(subject), subject, not ok
 
 
 # --- biped-poincare -------------------------------------------------------------------------------------
@@ -244,14 +269,14 @@ def poincare_main(argv=None) -> int:
     p.add_argument("--check", action="store_true", help="compare with central differences of the nonlinear map")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", type=Path, default=None, help="eigenvalue plot (PNG) with the unit circle")
+    _subject_args(p)
     args = p.parse_args(argv)
     from .gait import Gait
-    from .model import build_model
     from .poincare import jacobian, linearize_orbit
 
     try:
-        model = build_model()
         gait = Gait.load(args.gait)
+        model, subject, mismatch = _subject_model(args, gait)
         xi, k0, k1 = _xi_from_arg(args.xi, args.k0, args.k1)
     except USER_ERRORS as exc:
         return _fail(str(exc))
@@ -268,6 +293,10 @@ def poincare_main(argv=None) -> int:
         "spectral_radius": J.spectral_radius,
         "dominant_eigenvalues": [[float(e.real), float(e.imag)] for e in ev[:6]],
         "orbit_linearization_s": lin.build_s,
+        "subject": subject.name,
+        "subject_fingerprint": subject.fingerprint(),
+        "subject_mismatch": mismatch,
+        "two_step": not gait.symmetric,
         "jacobian_and_sensitivities_s": J.wall_s,
     }
     if args.check:

@@ -115,7 +115,7 @@ def plot_gait(model: BipedModel, gait: Gait, out_dir) -> list:
     out.mkdir(parents=True, exist_ok=True)
     ws = model.create_workspace()
     T = gait.periods[0]
-    t = np.concatenate([gait.t_samples, T + gait.t_samples])
+    t = np.concatenate([gait.step_times(0), T + gait.step_times(1)])
     x = np.concatenate([gait.x_samples[0], gait.x_samples[1]])
     u = np.concatenate([gait.u_samples[0], gait.u_samples[1]])
     stance = np.concatenate([np.zeros(len(gait.t_samples), int), np.ones(len(gait.t_samples), int)])

@@ -17,7 +17,7 @@ import numpy as np
 
 from .closed_loop import decentralized_controller
 from .gait import Gait
-from .layout import COORDINATE_NAMES, NQ, mirror_x
+from .layout import COORDINATE_NAMES, NQ, Stance
 from .model import BipedModel, build_model
 from .simulate import SimOptions, simulate
 
@@ -211,4 +211,5 @@ def max_transient_gain(A: np.ndarray, horizon: int = 200) -> float:
 
 def right_stance_reference(gait: Gait, step_index: int) -> np.ndarray:
     """The orbit state a post-impact state of step ``step_index`` should be compared with."""
-    return mirror_x(gait.x_star) if step_index % 2 == 0 else gait.x_star
+    # the start of left stance: the mirror of x* for a symmetric gait, its own state for a two-step one
+    return gait.start_state(Stance.LEFT) if step_index % 2 == 0 else gait.x_star
