@@ -127,7 +127,8 @@ def _gait_design(model, args) -> int:
         if guess is None:
             guess = Gait.load().design  # start from the shipped symmetric gait
         res = design_two_step_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost,
-                                   progress=lambda line: print(line, flush=True))
+                                   progress=lambda line: print(line, flush=True),
+                                   checkpoint=str(Path(args.out).with_suffix(".design.npy")))
         steps = res.metrics
         # keep the solved unknowns whatever the outcome (a later run can start from them: --guess FILE.npy)
         keep = Path(args.out).with_suffix(".design.npy")

@@ -394,12 +394,12 @@ class StepCache:
 
         self.size, self._d = size, OrderedDict()
 
-    def get(self, model, ws, dv: DesignVector, h: float, stance: Stance) -> StepSolution:
-        key = (stance, h, dv.coeffs.tobytes(), dv.torso0.tobytes(), dv.period)
+    def get(self, model, ws, dv: DesignVector, h: float, stance: Stance, n_samples: int = 0) -> StepSolution:
+        key = (stance, h, n_samples, dv.coeffs.tobytes(), dv.torso0.tobytes(), dv.period)
         if key in self._d:
             self._d.move_to_end(key)
             return self._d[key]
-        st = solve_step(model, ws, dv, h, stance=stance)
+        st = solve_step(model, ws, dv, h, stance=stance, n_samples=n_samples)
         self._d[key] = st
         if len(self._d) > self.size:
             self._d.popitem(last=False)
@@ -433,9 +433,13 @@ def two_step_residuals(
     return np.concatenate(out)
 
 
-#: Residual at which the coarse polish stage hands over to the fine integrator step: the two steps'
-#: discretizations differ by ~1e-7 in the residual, so polishing the coarse one further is wasted.
+#: Residual at which the coarse polish stage hands over to the fine integrator step. (DOP853 is of
+#: order 8: on the transpelvic design the two steps gave the same residual to 4 digits at 1.6e-8.)
 COARSE_TOL = 1e-7
+
+#: Scaled margin the feasibility projection of the two-step design keeps every inequality above (1e-4 is
+#: 0.01 N of normal force, 0.01 mm of clearance), so the final equality polish cannot tip one below zero.
+PROJECTION_MARGIN = 1e-4
 
 #: Accepted violation of a (scaled) feasibility margin after the equality polish: 1e-4 is 0.01 N of
 #: normal force, 0.01 mm of clearance, 1e-5 rad of knee angle -- far below any physical meaning.
@@ -532,11 +536,11 @@ class TwoStepProblem(DesignProblem):
         if key == self._key:
             return self._val
         model, ws, spec = self.model, self.ws, self.spec
+        if not hasattr(self, "cache"):
+            self.cache = StepCache()  # a finite-difference column changes one step: the other is reused
         try:
             td = TwoStepDesign.unpack(z, spec.degree)
-            steps = tuple(
-                solve_step(model, ws, td.step(s), self.h, n_samples=self.n_grid, stance=s) for s in (Stance.RIGHT, Stance.LEFT)
-            )
+            steps = tuple(self.cache.get(model, ws, td.step(s), self.h, s, self.n_grid) for s in (Stance.RIGHT, Stance.LEFT))
             eq = two_step_residuals(model, ws, z, spec, self.h, steps=steps)
             parts = [_step_inequalities(model, ws, spec, td.step(s), st, s) for s, st in zip((Stance.RIGHT, Stance.LEFT), steps)]
             stride = parts[0][1][0] + parts[1][1][0]
@@ -803,6 +807,7 @@ def design_two_step_gait(
     optimize_cost: bool = True,
     workers: int = 2,
     progress: Callable[[str], None] | None = print,
+    checkpoint: str | None = None,
 ) -> DesignResult:
     """Find a two-step periodic gait whose right and left steps may differ (no mirror assumption).
 
@@ -815,6 +820,8 @@ def design_two_step_gait(
     guess : TwoStepDesign or DesignVector, optional
         Starting point; a symmetric :class:`DesignVector` (e.g. the shipped gait's design) is expanded
         with :meth:`TwoStepDesign.from_symmetric`. Default: the mirror of :func:`initial_guess`.
+    checkpoint : str, optional
+        ``.npy`` path: the packed unknowns are saved there after each round.
     Other parameters as :func:`design_gait`.
 
     Returns
@@ -828,14 +835,31 @@ def design_two_step_gait(
     if isinstance(guess, DesignVector):
         guess = TwoStepDesign.from_symmetric(guess)
     cache = StepCache()
+    z = guess.pack()
+    pjac = _ParallelTwoStepJacobian(model, spec, workers) if workers > 1 else None
+    # Round 1 polishes the equalities alone (minimum-norm Gauss-Newton). A CMT-optimal guess sits on some
+    # of its constraints, so that correction may leave a few margins slightly negative; round 2 then
+    # projects onto the feasible set (SLSQP: min ||z - z_1||^2 subject to the equalities and every margin
+    # >= PROJECTION_MARGIN, with the design integrator step) and polishes the equalities again.
+    # (Holding the near-active margins as equalities in the Gauss-Newton polish instead stalled: measured.)
+    say = progress or (lambda _line: None)
 
     def residuals(model_, ws_, zz, spec_, h):
         return two_step_residuals(model_, ws_, zz, spec_, h, cache=cache)
 
-    pjac = _ParallelTwoStepJacobian(model, spec, workers) if workers > 1 else None
     try:
-        z, res = _optimize(model, spec, guess.pack(), TwoStepProblem, residuals, max_iter, tol, optimize_cost,
-                           workers, progress, broyden=True, parallel_jacobian=pjac, coarse_first=True)
+        say("[two-step] round 1: polish the equalities from the guess")
+        z, res = _optimize(model, spec, z, TwoStepProblem, residuals, max_iter, tol, optimize_cost, workers, progress,
+                           broyden=True, parallel_jacobian=pjac, coarse_first=True)
+        if checkpoint is not None:
+            np.save(checkpoint, z)
+        if res["status"] != "converged":
+            say(f"[two-step] round 2: {res['message']}; projecting onto the feasible set")
+            z, res = _optimize(model, spec, z, TwoStepProblem, residuals, max_iter, tol, True, workers, progress,
+                               broyden=True, parallel_jacobian=pjac, coarse_first=True, objective="projection",
+                               ineq_margin=PROJECTION_MARGIN)
+            if checkpoint is not None:
+                np.save(checkpoint, z)
     finally:
         if pjac is not None:
             pjac.close()
@@ -846,7 +870,8 @@ def design_two_step_gait(
 
 
 def _optimize(model, spec, z, problem_cls, residual_fun, max_iter, tol, optimize_cost, workers, progress,
-              broyden: bool = False, parallel_jacobian=None, coarse_first: bool = False):
+              broyden: bool = False, parallel_jacobian=None, coarse_first: bool = False,
+              objective: str = "cmt", ineq_margin: float = 0.0):
     """The two design stages on a packed design vector; returns (z, figures).
 
     With ``broyden`` the polish keeps its finite-difference Jacobian between iterations with Broyden's
@@ -854,7 +879,9 @@ def _optimize(model, spec, z, problem_cls, residual_fun, max_iter, tol, optimize
     lower the residual (each finite-difference Jacobian costs one integration per unknown). With
     ``coarse_first`` the polish first runs with the design integrator step ``spec.h_design`` (4x
     cheaper) down to ``COARSE_TOL``, then continues with ``spec.h_final`` from there, keeping the Jacobian.
-    ``parallel_jacobian(fun, z, step, h)`` replaces the serial finite differences.
+    ``parallel_jacobian(fun, z, step, h)`` replaces the serial finite differences. ``objective``
+    of the SLSQP stage: ``"cmt"`` (cost of mechanical transport) or ``"projection"`` (0.5 ||z - z_start||^2,
+    the nearest point satisfying the constraints); ``ineq_margin``: SLSQP keeps every margin >= it.
     """
     from scipy.optimize import minimize
 
@@ -905,15 +932,20 @@ def _optimize(model, spec, z, problem_cls, residual_fun, max_iter, tol, optimize
 
         cons = [
             {"type": "eq", "fun": lambda zz: ev(zz)["eq"], "jac": lambda zz: jac_all(zz)[1 : 1 + n_eq]},
-            {"type": "ineq", "fun": lambda zz: ev(zz)["ineq"], "jac": lambda zz: jac_all(zz)[1 + n_eq :]},
+            {"type": "ineq", "fun": lambda zz: ev(zz)["ineq"] - ineq_margin, "jac": lambda zz: jac_all(zz)[1 + n_eq :]},
         ]
+        if objective == "projection":
+            z_ref = np.array(z, dtype=float)
+            fobj, fgrad = (lambda zz: 0.5 * float(np.sum((zz - z_ref) ** 2))), (lambda zz: zz - z_ref)
+        else:
+            fobj, fgrad = (lambda zz: ev(zz)["cost"]), (lambda zz: jac_all(zz)[0])
         # Step durations (the last entry of each step's block) are bounded to [0.3, 1] s.
         n_step = spec.degree * 6 + 7
         bounds = [(0.3, 1.0) if (i + 1) % n_step == 0 else (None, None) for i in range(z.size)]
         res = minimize(
-            lambda zz: ev(zz)["cost"],
+            fobj,
             z,
-            jac=lambda zz: jac_all(zz)[0],
+            jac=fgrad,
             method="SLSQP",
             constraints=cons,
             bounds=bounds,
