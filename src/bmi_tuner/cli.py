@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from biped_core.cli_text import STDOUT, add_json_argument, plain
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1
+
 from .biped import DEFAULT_TRUST_RADIUS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,15 +31,19 @@ DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="bmi-tune", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="bmi-tune", description=plain(__doc__.split("\n")[0]))
     p.add_argument("--w", type=float, default=1.0, help="weight of mu in the BMI objective (paper: 1)")
     p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
-                   help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
-    p.add_argument("--method", choices=("paper", "per_step"), default="paper")
-    p.add_argument("--k0", type=float, default=900.0)
-    p.add_argument("--k1", type=float, default=60.0)
+                   help="initial trust radius of each BMI, xi units (default: scale-free, from the first phase-0 step)")
+    p.add_argument("--method", choices=("paper", "per_step"), default="paper",
+                   help="paper: the paper's BMI, one Lyapunov matrix for the two-step map (default); per_step: one per step (extension)")
+    p.add_argument("--output-degree", type=int, default=0, metavar="D",
+                   help="Bezier degree of the output matrices in the phase (0: the paper's 78 parameters; "
+                        "D: (D + 1) * 78, e.g. 312 for 3); see docs/output_degree.md")
+    p.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain of both controllers, 1/s^2 ({DEFAULT_K0:g})")
+    p.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain of both controllers, 1/s ({DEFAULT_K1:g})")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
@@ -49,11 +56,21 @@ def main(argv=None) -> int:
                    help="deliberate mismatch test: tune a gait designed for another subject")
     p.add_argument("--out", type=Path, default=None,
                    help="tuned gains YAML (default ros2_ws/config/tuned.yaml; tuned_<subject>.yaml with --subject)")
-    p.add_argument("--json", type=Path, default=None, help="JSON report")
+    add_json_argument(p, "write the JSON report to PATH ('-', or --json alone: stdout)")
+    p.add_argument("--robust", action="store_true", help="H-infinity robust tuning from the tuned gains (docs/robust.md); writes robust.yaml")
+    p.add_argument("--scenarios", type=Path, default=None, help="with --robust: YAML of channel weights and options")
+    p.add_argument("--robust-start", type=Path, default=None, help="with --robust: start xi .npy (default tuned.xi.npy)")
+    p.add_argument("--robust-iter", type=int, default=20, help="with --robust: iterations (default 20)")
     args = p.parse_args(argv)
+    if args.out is None and args.subject is None:
+        args.out = DEFAULT_OUT
+    if args.robust:
+        from .robust_cli import run
 
-    from biped_core.errors import GaitFileError
-    from biped_core.gains import gains_from_xi, initial_gains, xi_from_gains
+        return run(args)
+
+    from biped_core.errors import GaitFileError, ParameterError
+    from biped_core.gains import N_XI, check_degree, gains_from_xi, initial_gains, xi_from_gains
     from biped_core.gains_io import write_gains_yaml
     from biped_core.gait import Gait, default_gait_path
     from biped_core.model import build_model
@@ -64,6 +81,11 @@ def main(argv=None) -> int:
 
     from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
 
+    try:
+        check_degree(args.output_degree, "--output-degree")
+    except ParameterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         gait = Gait.load(args.gait)
         subject = subject_or_default(args.subject)
@@ -76,12 +98,14 @@ def main(argv=None) -> int:
     gait_path = args.gait or default_gait_path()
     model = build_model(subject)
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     lin = linearize_orbit(model, gait)
     print(f"orbit linearization: {lin.build_s:.1f} s (once per gait)")
     xi0 = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
     tuning = tune_biped(lin, xi0, k0=args.k0, k1=args.k1, method=args.method, w=args.w, max_iter=args.max_iter,
-                        trust_radius=args.trust_radius,
+                        trust_radius=args.trust_radius, output_degree=args.output_degree,
                         target=args.target, progress=lambda r: print(format_record(r), flush=True))
+    xi0 = tuning.xi0  # elevated to the output degree
     res = tuning.result
     print(f"BMI ({args.method}): {res.status}: {res.message}")
     print(f"rho {tuning.rho_initial:.4f} -> {tuning.rho_final:.4f} in {res.iterations} iterations, "
@@ -90,8 +114,11 @@ def main(argv=None) -> int:
         "n_states": 18,
         "jacobian_shape": [17, 17],
         "jacobian_full_shape": [18, 18],
-        "n_params": 78,
-        "n_free_params": 42,
+        "output_degree": args.output_degree,
+        "n_params": int(tuning.xi.size),
+        # the gauge S [H Hhat] (S a constant invertible 3x3 per subsystem and stance) leaves the law unchanged
+        "n_free_params": int(tuning.xi.size) - 4 * 9,
+        "n_params_per_coefficient": N_XI,
         "method": args.method,
         "w": args.w,
         "trust_radius": args.trust_radius,
@@ -107,10 +134,16 @@ def main(argv=None) -> int:
         "history": [
             {"iteration": r.iteration, "rho_start": r.rho_start, "rho": r.rho, "rho_hat": r.rho_hat, "mu": r.mu,
              "eta": r.eta, "dxi_norm": r.step_norm, "inner_iterations": r.inner_iterations, "seconds": r.seconds,
+             "sdp_seconds": r.sdp_seconds,
              "solver_status": r.solver_status, "bmi_status": r.bmi_status}
             for r in res.history
         ],
         "wall_s": tuning.wall_s,
+        # CPU time of this process (all threads) from the orbit linearization to the end of the BMI: on a
+        # shared machine it says what the wall time would be with a core to itself
+        "cpu_s": time.process_time() - cpu0,
+        "linearization_s": lin.build_s,
+        "jacobian_s": tuning.jacobian_s,
         "max_bmi_s": max((r.seconds for r in res.history), default=0.0),
     }
     if res.status != "converged":
@@ -191,6 +224,9 @@ def _proof(model, gait_path, xi0, xi, args) -> dict:
 
 def _write_json(path, report):
     if path is None:
+        return
+    if str(path) == STDOUT:
+        print(json.dumps(report, default=float), flush=True)
         return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -153,7 +153,8 @@ def test_gain_parameters_are_declared_typed_and_documented(human_rig, prosthesis
         for name in names:
             d = rig.node.describe_parameter(name)
             assert d.description and d.additional_constraints, name
-            want = ParameterType.PARAMETER_DOUBLE if name in ("k0", "k1") else ParameterType.PARAMETER_DOUBLE_ARRAY
+            want = (ParameterType.PARAMETER_DOUBLE if name in ("k0", "k1") else
+                    ParameterType.PARAMETER_INTEGER if name == "output_degree" else ParameterType.PARAMETER_DOUBLE_ARRAY)
             assert d.type == want, name
         values = {n: rig.node.get_parameter(n).value for n in names}
         assert same(LocalGains.from_parameters(rig.sub.name, values), gains)
@@ -236,7 +237,7 @@ def test_bad_sensor_messages_are_answered_with_the_safe_command(prosthesis_rig):
     bad = rig.messages(Stance.RIGHT)
     bad[topics.IMU_LEFT_THIGH.name].orientation.w = 3.0
     np.testing.assert_array_equal(rig.tick(Stance.RIGHT, bad), safe)
-    assert rig.node.rejected == 3 and rig.node.safe_ticks == 3
+    assert rig.node.shell.rejected == 3 and rig.node.shell.safe_ticks == 3
     assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - 1_000_000] == ""  # still alive, control law again
 
 
