@@ -69,6 +69,7 @@ from . import diagnostics as diag
 from .controller_factory import ControllerSettings, make_controller, validate_gains
 from .conversions import MessageError, effort_command_to_msg, imu_from_msg, local_joint_state_from_msg, phase_from_msg
 from .gain_parameters import GainParameters
+from .pinned import PinnedInputs
 from .read_only_parameters import declare_read_only
 from .stamps import ns_from_stamp, period_ns, seconds
 from .topics import (
@@ -80,7 +81,6 @@ from .topics import (
     PROSTHESIS_JOINT_STATES,
     command_topic,
     create_publisher,
-    create_subscription,
     publish_counts,
     sensor_topics,
 )
@@ -203,10 +203,12 @@ class LocalControllerNode(Node):
             period_ns=self._period_ns, clock=clock, message_error=MessageError,
         )  # fmt: skip
         self._sync = self.shell.sync
-        # fast_decode: read-only message views from the CDR bytes (biped_ros.cdr): cheaper per tick
-        self._subscriptions_in = [
-            create_subscription(self, t, self._input_handler(t.name), best_effort=self.best_effort_inputs, fast_decode=True) for t in topics
-        ]
+        # each sensor topic accepts one publisher (the simulator, or the only publisher: a test driver, a
+        # replay tool); messages are read-only views decoded from the CDR bytes (biped_ros.cdr)
+        add = self.shell.sync.add
+        self.inputs = PinnedInputs(self, topics, lambda topic, msg: add(topic, ns_from_stamp(msg.header.stamp), msg),
+                                   expected={t.name: t.publisher for t in topics}, allow_sole=True, best_effort=self.best_effort_inputs)  # fmt: skip
+        self._subscriptions_in = self.inputs.wakeups
         self._timer = self.create_timer(min(WATCHDOG_PERIOD, (self.input_timeout or 1.0) / 4), self._on_watchdog, clock=self._steady_clock())
         self.get_logger().info(
             f"{subsystem.name} controller ready: subscribes to {[t.name for t in topics]}, "
@@ -225,10 +227,6 @@ class LocalControllerNode(Node):
         raise NotImplementedError
 
     # --- bindings ---------------------------------------------------------------------------------------
-
-    def _input_handler(self, topic: str):
-        add = self.shell.sync.add
-        return lambda msg: add(topic, ns_from_stamp(msg.header.stamp), msg)
 
     def _on_set_node_parameters(self, params):
         from rcl_interfaces.msg import SetParametersResult
@@ -254,8 +252,14 @@ class LocalControllerNode(Node):
             self.get_logger().warning(message, throttle_duration_sec=1.0)
 
     def _on_watchdog(self) -> None:
+        self.inputs.poll()  # samples a wake-up missed (see biped_ros.pinned)
         self.shell.watchdog()
         self.diagnostics.heartbeat(self.shell.counters)
+        self.inputs.heartbeat()
+
+    def destroy_node(self):
+        self.inputs.destroy()
+        super().destroy_node()
 
     # --- the shell's figures ----------------------------------------------------------------------------
 
@@ -271,7 +275,7 @@ class LocalControllerNode(Node):
         """The statistics written to ``stats_file``."""
         return {
             "node": self.get_name(), **self.shell.stats(), "diagnostics_published": self.diagnostics.published,
-            "published": publish_counts(self), "callback_s": self.shell.callback_s.summary(),
+            "published": publish_counts(self), "callback_s": self.shell.callback_s.summary(), "intrusions": self.inputs.pins.summary(),
         }  # fmt: skip
 
     def finish(self) -> None:
@@ -289,5 +293,6 @@ class LocalControllerNode(Node):
             f"{self.get_name()}: answered {sh.answered} ticks, safe {sh.safe_ticks} (rejected input {sh.rejected}, "
             f"controller failures {sh.controller_failures}), stale events {sh.stale_events}, "
             f"dropped incomplete {sh.sync.dropped}; callback time {sh.callback_s.describe(scale=1e3, unit='ms')}"
+            + (f"; INTRUSION: {self.inputs.pins.dropped} foreign messages dropped ({self.inputs.pins.summary()})" if self.inputs.pins.summary() else "")
         )
 

@@ -90,6 +90,9 @@ class RunSummary:
     domain_id : str
     published : dict
         ``{topic: messages the simulator published}`` (compared with a bag's counts).
+    intrusions : dict
+        ``{command topic: {"pinned": [nodes], "foreign_publishers": {node: gid}, "dropped": {node: messages}}}``
+        for each command topic another publisher appeared on (:mod:`biped_core.pinning`); empty: none.
     """
 
     status: str
@@ -113,6 +116,7 @@ class RunSummary:
     late_ticks: int = 0
     domain_id: str = ""
     published: dict = field(default_factory=dict)
+    intrusions: dict = field(default_factory=dict)
 
     @property
     def wall_per_sim(self) -> float:
@@ -197,4 +201,8 @@ class RunSummary:
                 )
         if self.mode == "realtime":
             lines.append(f"  late ticks (> 1 period behind): {self.late_ticks}")
+        for topic, what in self.intrusions.items():
+            dropped = ", ".join(f"{n} from {who}" for who, n in what["dropped"].items()) or "none"
+            lines.append(f"  INTRUSION on {topic}: foreign publishers {', '.join(what['foreign_publishers']) or 'none seen in the graph'}; "
+                         f"messages dropped: {dropped}; accepted only {', '.join(what['pinned']) or 'nobody'}")  # fmt: skip
         return "\n".join(lines)

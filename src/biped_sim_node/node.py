@@ -1,21 +1,17 @@
 """The simulator node ``biped_sim``: binds the closed-loop plant and the tick scheduler to the topics.
 
-Each tick k (sim time ``k * control_period``, stamped exactly in integer nanoseconds) it publishes
-the sensor topics of the table, ``/clock`` and ``/biped/state`` (all with the tick's stamp), then holds
-the combined torques of the two controllers over one period (:class:`biped_core.loop.Plant`). When
-tick k runs, and with which commands, is the job of :class:`biped_core.scheduler.TickScheduler`
-(``lockstep``: wait for both commands stamped k, deterministic, bit-identical to the offline loop;
-``realtime``: the start handshake, then paced ticks on the newest commands, with command ages).
+Each tick k (sim time ``k * control_period``, stamped exactly in integer nanoseconds) it publishes the
+sensor topics, ``/clock`` and ``/biped/state`` with the tick's stamp, then holds the two controllers'
+torques over one period (:class:`biped_core.loop.Plant`). When a tick runs, and on which commands, is
+:class:`biped_core.scheduler.TickScheduler`'s job (``lockstep``: both commands stamped k, bit-identical
+to the offline loop; ``realtime``: the start handshake, then paced ticks on the newest commands). Each
+command topic accepts its controller's publisher only (:class:`biped_ros.pinned.PinnedInputs`).
 
-Before tick 0 the node waits (up to ``startup_timeout`` s) until both controllers are subscribed to
-their topics and publish their commands, the nodes of ``wait_for_nodes`` (e.g. a recorder) subscribe to
-every topic the graph's nodes publish (``biped_ros.topics.GRAPH_PUBLISHED``), the ``NODE:TOPIC``
-entries of ``wait_for_subscribers`` are subscribed, and all of these endpoints are matched.
-
-Every ``markers_rate`` of sim time it also publishes the robot geometry on ``/biped/markers``
-(:class:`biped_ros.markers.RobotMarkers`). It stops after ``steps`` impacts or a fall, spins
-:data:`LINGER` s more (so the last messages get out), prints a summary and writes it as JSON to
-``summary_file`` when set (with the number of messages published per topic).
+Before tick 0 it waits (``startup_timeout``) until both controllers subscribe and publish, the nodes of
+``wait_for_nodes`` (e.g. a recorder) subscribe to every topic of ``topics.GRAPH_PUBLISHED``, the
+``NODE:TOPIC`` entries of ``wait_for_subscribers`` are subscribed, and all of these are matched. It
+publishes ``/biped/markers`` every ``markers_rate`` of sim time, stops after ``steps`` impacts or a
+fall, spins :data:`LINGER` s more, prints a summary and writes it as JSON to ``summary_file``.
 
 Parameters (:data:`biped_sim_node.settings.PARAMETERS`, all read-only):
 
@@ -34,7 +30,7 @@ import rclpy
 from rclpy.node import Node
 
 from biped_core.errors import ParameterError
-from biped_core.layout import ALLOWED_SUBSCRIPTIONS, HUMAN, PROSTHESIS, SUBSYSTEMS, Stance
+from biped_core.layout import HUMAN, PROSTHESIS, SUBSYSTEMS, Stance
 from biped_core.loop import Plant, combine_torques
 from biped_core.model import build_model
 from biped_core.parameter_spec import docstring_lines
@@ -44,6 +40,7 @@ from biped_core.visual import head_length, robot_geometry
 from biped_ros import graph
 from biped_ros.conversions import MessageError, effort_command_from_msg, imu_to_msg, local_joint_state_to_msg, phase_to_msg, state_to_msg
 from biped_ros.markers import RobotMarkers
+from biped_ros.pinned import OWED_POLL, PinnedInputs
 from biped_ros.read_only_parameters import declare_read_only
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
 from biped_ros.stamps import clock_msg, ns_from_stamp, seconds
@@ -60,6 +57,7 @@ EXIT_TIMEOUT = 3
 SETTLE_TIME = 0.2
 #: Wall seconds the node keeps spinning after the last tick, before it reports and exits.
 LINGER = 0.1
+_SUBSYSTEM_OF = {T.COMMAND_TOPIC[sub.name].name: sub for sub in SUBSYSTEMS}
 _SENSORS = (T.HUMAN_JOINT_STATES, T.GAIT_PHASE, T.PROSTHESIS_JOINT_STATES, T.IMU_LEFT_THIGH, T.IMU_RIGHT_THIGH)
 
 
@@ -90,20 +88,23 @@ class BipedSimNode(Node):
             lockstep_timeout=s.lockstep_timeout, startup_timeout=s.startup_timeout, real_time_factor=s.real_time_factor,
             present=lambda: graph.node_names(self),
         )  # fmt: skip
-        self._command_subs = [
-            T.create_subscription(self, T.COMMAND_TOPIC[sub.name], self._command_handler(sub), best_effort=s.best_effort_commands, fast_decode=True)
-            for sub in SUBSYSTEMS
-        ]
+        self.inputs = PinnedInputs(self, [T.COMMAND_TOPIC[sub.name] for sub in SUBSYSTEMS], self._on_input, allow_sole=False,
+                                   expected={t.name: t.publisher for t in T.COMMAND_TOPIC.values()}, best_effort=s.best_effort_commands)  # fmt: skip
+        self._command_subs = self.inputs.wakeups
         self.rejected = 0
 
     @property
     def state(self) -> HybridState:
         return self.plant.state
 
+    def destroy_node(self):
+        self.inputs.destroy()
+        super().destroy_node()
+
     # --- inputs -----------------------------------------------------------------------------------
 
-    def _command_handler(self, subsystem):
-        return lambda msg: self._on_command(subsystem, msg)
+    def _on_input(self, topic: str, msg) -> None:
+        self._on_command(_SUBSYSTEM_OF[topic], msg)
 
     def reject(self, what: str, reason: str) -> None:
         """THE place where a bad command message is rejected: log (throttled) and count."""
@@ -173,18 +174,17 @@ class BipedSimNode(Node):
     def run(self, executor) -> RunSummary:
         """Wait for the graph, run the ticks until done; return the summary. Raises StartupTimeout, LockstepTimeout."""
 
-        def spin_once(timeout):
-            executor.spin_once(timeout_sec=timeout)
+        def spin_once(timeout):  # samples a wake-up missed (see biped_ros.pinned) are polled for at once
+            executor.spin_once(timeout_sec=OWED_POLL if self.inputs.poll() else timeout)
+            self.inputs.heartbeat()
             if not rclpy.ok(context=self.context):
                 raise KeyboardInterrupt
 
-        subs = {who: set(topics) for who, topics in ALLOWED_SUBSCRIPTIONS.items()}
-        for who, topics in self.settings.wait_for_subscribers.items():
-            subs.setdefault(who, set()).update(topics)
-        pubs = {T.NODE_OF_SUBSYSTEM[name]: {t.name} for name, t in T.COMMAND_TOPIC.items()}
+        subs, pubs = self.settings.required_endpoints()
         graph.wait_for_graph(self, self._pubs, self._command_subs, subs, pubs, self.settings.wait_for_nodes,
                              (t.name for t in T.GRAPH_PUBLISHED), spin_once, self.settings.startup_timeout)  # fmt: skip
         graph.wait_until(lambda: False, spin_once, SETTLE_TIME)
+        self.inputs.pin()  # each command topic accepts its controller's publisher only (biped_core.pinning)
         self.get_logger().info(f"graph complete; running {self.mode} at {1 / self.dt:g} Hz for {self.steps} steps")
         wall0 = time.monotonic()
         try:
@@ -214,7 +214,7 @@ class BipedSimNode(Node):
             control_period=s.dt, real_time_factor=s.real_time_factor if s.mode == "realtime" else None,
             initial_state=[float(v) for v in s.x0], initial_stance=s.stance0.name.lower(),
             perturbation_deg_s=[float(v) for v in s.perturb_deg_s], impacts=list(self.impacts), final_deviation=dev,
-            domain_id=os.environ.get("ROS_DOMAIN_ID", ""), published=T.publish_counts(self), **summary_fields(self.scheduler),
+            domain_id=os.environ.get("ROS_DOMAIN_ID", ""), published=T.publish_counts(self), intrusions=self.inputs.pins.summary(), **summary_fields(self.scheduler),
         )  # fmt: skip
 
 

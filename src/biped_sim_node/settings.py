@@ -85,6 +85,17 @@ class SimSettings:
         x[NQ:] += np.deg2rad(self.perturb_deg_s)
         return x
 
+    def required_endpoints(self) -> tuple[dict, dict]:
+        """``({node: topics it must subscribe to}, {node: topics it must publish})`` before tick 0: the
+        controllers' inputs (the information structure) and commands, plus ``wait_for_subscribers``."""
+        from biped_core.layout import ALLOWED_SUBSCRIPTIONS
+        from biped_ros.topics import COMMAND_TOPIC
+
+        subs = {who: set(topics) for who, topics in ALLOWED_SUBSCRIPTIONS.items()}
+        for who, topics in self.wait_for_subscribers.items():
+            subs.setdefault(who, set()).update(topics)
+        return subs, {t.publisher: {t.name} for t in COMMAND_TOPIC.values()}
+
     @classmethod
     def from_values(cls, p: dict) -> "SimSettings":
         """Settings from the validated parameter values; the checks the table cannot express.
