@@ -20,7 +20,7 @@ import numpy as np
 
 from . import statuses as st
 from ._sdp import LinearizedSDP, SDPSolution
-from .linalg import best_mu_cyclic, lyapunov_start_cyclic
+from .linalg import best_mu_cyclic, lyapunov_start_cyclic, product, spectral_radius
 
 #: Trust-region constants (dimensionless).
 _TR_GOOD, _TR_POOR = 0.5, 0.25
@@ -30,6 +30,8 @@ _R_COLLAPSED = 1e-9
 _LINE_SEARCH = (1.0, 0.5, 0.25)
 _EXTRAPOLATE = (2.0, 4.0, 8.0)
 _CROSSING_BISECTIONS = 8
+#: Relative margin of the Lyapunov start gamma = rho(A_hat) (1 + margin) (capped for Schur starts).
+_LYAP_MARGIN = 1e-2
 #: The SDP asks for mu >= 1.5 * floor (when the current point allows it) so that linearization errors
 #: still leave the exact mu above the floor.
 _FLOOR_SDP = 1.5
@@ -182,7 +184,12 @@ class BMISolver:
         """Start point: dxi = d0 (phase 0's step, or 0) with the Lyapunov matrix of A_hat(d0) / gamma,
         or the previous outer iteration's W if it certifies a larger mu."""
         o = self.o
-        W, _ = lyapunov_start_cyclic(_lin(self._F, self._S, d0), o["kappa"])
+        lin0 = _lin(self._F, self._S, d0)
+        # gamma = r (1 + margin) with the default 1 % margin, but at most halfway to 1 when r < 1, so that a
+        # Schur start (e.g. phase 0's point) starts with mu > 0
+        r = spectral_radius(product(lin0)) ** (1.0 / len(lin0))
+        margin = _LYAP_MARGIN if r >= 1.0 else min(_LYAP_MARGIN, max(0.5 * (1.0 - r) / max(r, 1e-300), 1e-9))
+        W, _ = lyapunov_start_cyclic(lin0, o["kappa"], rel_margin=margin)
         W, _ = normalize(W)
         mu = self._exact_mu(d0, W)
         if W_prev is not None:

@@ -588,6 +588,8 @@ class _Outer:
         self.W = None
         self.radius = math.inf
         self.step_scale = None
+        self.p0_starts = 0  # phase-0 starts that ended with rho(A_hat) >= 1
+        self.p0_found = False  # some phase 0 reached rho(A_hat) < 1
         self.deadline = None if o["time_limit"] is None else t_start + o["time_limit"]
 
     def finish(self, status, message):
@@ -596,6 +598,11 @@ class _Outer:
         W = None if self.W is None else (self.W[0] if o["m"] == 1 else tuple(self.W))
         return TuneResult(self.xi.copy(), self.rho, status, message, len(self.history), tuple(self.history),
                           time.perf_counter() - self.t_start, o["target"], W, setup)
+
+    def no_start_note(self) -> str:
+        if self.p0_starts and not self.p0_found and self.rho >= 1.0:
+            return f"; no start of {self.p0_starts} (phase 0) reached rho(A_hat) < 1"
+        return ""
 
     def add(self, rec):
         self.history.append(rec)
@@ -674,6 +681,35 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
                                         "", st.PHASE0, p0.rho, p0.starts, t))
                 return run.finish(st.CONVERGED, f"rho(A(xi)) = {rho_new:.6g} < target {target:g} after {it + 1} outer iteration(s) "
                                   f"(phase 0 reached it on the linearization; {p0.starts} start(s), {p0.evaluations} eigendecompositions)")
+        if p0 is not None and p0.rho >= 1.0:
+            # Phase 0 found no Schur point of the linearization: a BMI from here (phase 1) makes ~no progress
+            # (measured on the SOF benchmark), so the phase-0 step itself is the candidate, and the next
+            # outer iteration restarts phase 0 from the new (or the same) xi with other seeds.
+            run.p0_starts += p0.starts
+            Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
+            mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
+            modes = _insensitive_unstable_modes(product(run.F), S[0] if m == 1 else _product_sensitivity(run.F, S))
+            if modes:
+                run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, 0.0, 0.0, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                        "", st.INFEASIBLE, p0.rho, p0.starts, 0.0))
+                return run.finish(st.INFEASIBLE, _infeasible_message(run, S, it, p0, modes=modes))
+            t, F_new, rho_new = run.line_search(d0, it)
+            nd = t * float(np.linalg.norm(d0))
+            if t > 0 and F_new is None:
+                run.add(IterationRecord(it, rho_start, math.nan, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                        "", st.PHASE0, p0.rho, p0.starts, t))
+                return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values")
+            if t > 0:
+                run.xi, run.F, run.rho, S = run.xi + t * d0, F_new, rho_new, None
+            run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                    "", st.PHASE0, p0.rho, p0.starts, t))
+            if run.rho < target:
+                return run.finish(st.CONVERGED, f"rho(A(xi)) = {run.rho:.6g} < target {target:g} after {it + 1} outer iteration(s)")
+            if run.deadline is not None and time.perf_counter() > run.deadline:
+                return run.finish(st.TIME_LIMIT, f"time limit of {o['time_limit']:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {run.rho:.6g} >= target {target:g}{run.no_start_note()}")
+            continue
+        if p0 is not None:
+            run.p0_found = True
         if run.solver is None:
             run.solver = BMISolver(n, p, o)
         setup_before = run.solver.sdp.setup_seconds
@@ -702,13 +738,18 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             # Phase 1 ran out of its budget while still improving: not a proof of infeasibility. Take
             # the step (it lowers the certified bound of A_hat) and let the next outer iteration go on.
             res.status = st.PHASE1_INCOMPLETE if res.status == st.MAX_INNER else st.PHASE1_INCOMPLETE_TIME
+        elif (res.status == st.INFEASIBLE or not feasible) and p0 is not None and p0.rho < 1.0:
+            # The BMI did not certify phase 0's Schur point (W start too poor): no evidence of infeasibility;
+            # take phase 0's step instead.
+            res.dxi, res.status = d0, res.status + " (phase 0 step taken)"
+            rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
         elif res.status == st.INFEASIBLE or not feasible:
             run.add(record(run.rho, 0.0))
             if res.status == st.SOLVER_FAILED:
                 return run.finish(st.SOLVER_FAILED, f"the conic solver failed in phase 1 of outer iteration {it} ({res.solver_status}) before a feasible point was found; xi is the last accepted iterate")
             if res.status == st.TIME_LIMIT:
                 return run.finish(st.TIME_LIMIT, f"time limit reached in phase 1 of outer iteration {it} (best mu {res.mu:.3g} <= 0); xi is the last accepted iterate")
-            return run.finish(st.INFEASIBLE, _infeasible_message(run, S, res, p0, it))
+            return run.finish(st.INFEASIBLE, _infeasible_message(run, S, it, p0, res=res))
         t, F_new, rho_new = run.line_search(res.dxi, it)
         if t > 0 and F_new is None:
             run.add(record(math.nan, t))
@@ -731,16 +772,21 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
                                   f"point of the iteration with rho(A(xi)) = {run.rho:.6g} >= target {target:g}; a larger w, a larger "
                                   "mu_min or a different xi0 may help")
         if run.deadline is not None and time.perf_counter() > run.deadline:
-            return run.finish(st.TIME_LIMIT, f"time limit of {o['time_limit']:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {run.rho:.6g} >= target {target:g}")
+            return run.finish(st.TIME_LIMIT, f"time limit of {o['time_limit']:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {run.rho:.6g} >= target {target:g}{run.no_start_note()}")
+    if run.p0_starts and not run.p0_found and run.rho >= 1.0:
+        return run.finish(st.INFEASIBLE, f"no start of {run.p0_starts} found a stabilizing xi: phase 0 (BFGS on rho of the "
+                          f"linearization from xi and seeded perturbations of it) never reached rho(A_hat) < 1 in "
+                          f"{o['max_iter']} outer iterations; rho(A(xi)) = {run.rho:.6g} (xi is the best iterate)")
     return run.finish(st.MAX_ITER, f"rho(A(xi)) = {run.rho:.6g} is still >= target {target:g} after max_iter = {o['max_iter']} outer iterations")
 
 
-def _infeasible_message(run, S, res, p0, it) -> str:
-    """Why the BMI of outer iteration ``it`` has no feasible point, with the evidence found."""
+def _infeasible_message(run, S, it, p0, *, res=None, modes=None) -> str:
+    """Why outer iteration ``it`` has no feasible point, with the evidence found (a BMI outcome ``res``
+    whose phase 1 stalled at mu <= 0, or unstable ``modes`` that no parameter moves)."""
     m, kappa = run.o["m"], run.o["kappa"]
     bound = "sqrt(1 - mu)" if m == 1 else f"(1 - mu)^({m}/2)"
-    A_full = product(run.F)
-    modes = _insensitive_unstable_modes(A_full, S[0] if m == 1 else _product_sensitivity(run.F, S))
+    if modes is None:
+        modes = _insensitive_unstable_modes(product(run.F), S[0] if m == 1 else _product_sensitivity(run.F, S))
     why = ""
     if modes:
         why = (f" Certificate: the Jacobian has eigenvalue(s) {', '.join(f'{z:.4g}' for z in modes)} of modulus >= 1 "
@@ -748,6 +794,8 @@ def _infeasible_message(run, S, res, p0, it) -> str:
     if p0 is not None and p0.rho >= 1.0:
         why += (f" Phase 0 found no point with rho(A_hat) < 1 from {p0.starts} start(s) (best {p0.rho:.4g},"
                 f" {p0.evaluations} eigendecompositions).")
+    if res is None:
+        return f"outer iteration {it} has no feasible point (rho(A) = {run.rho:.4g}).{why} xi is the last accepted iterate."
     evs = [np.linalg.eigvalsh(Wj) for Wj in res.W]
     cond = max(e[-1] for e in evs) / min(e[0] for e in evs)
     if cond >= 0.5 * kappa:

@@ -28,7 +28,7 @@ own: the first step is the one that would reach the goal by linear extrapolation
 ``-(f - goal) g / ||g||^2``, and BFGS's first update rescales the inverse Hessian by ``s^T y / y^T y``.
 
 The search stops at the first point below ``goal`` (the tuner passes its target), at a stationary
-point, or on its budget. If it ends with ``rho >= 1`` it restarts from deterministic perturbations of
+point, or on its budget. If it ends with ``rho >= goal`` it restarts from deterministic perturbations of
 the best point (seeded generator; perturbation lengths grow geometrically from the natural step
 scale ``max(rho, 1) / ||[vec A_k]||_2`` or ``||d_best||``, whichever is larger). Every evaluation is
 an eigendecomposition of an n x n matrix: no SDP, no call of the user's callables.
@@ -230,7 +230,7 @@ def lower_radius(factors, sens, *, goal: float, radius: float = math.inf, restar
     radius : float
         Bound on ``||d||`` (inf: none).
     restarts : int
-        Perturbed restarts allowed when a run ends with ``rho >= 1``.
+        Perturbed restarts allowed when a run ends with ``rho >= goal``.
     max_evals : int
         Budget of eigendecompositions over all runs.
     deadline : float or None
@@ -257,7 +257,7 @@ def lower_radius(factors, sens, *, goal: float, radius: float = math.inf, restar
         d, fd = _bfgs(fn, x, f, g, goal, radius, max_evals, deadline)
         if fd < best_f:
             best_d, best_f = d, fd
-        if best_f < goal or best_f < 1.0 or starts > restarts or fn.evaluations >= max_evals:
+        if best_f < goal or starts > restarts or fn.evaluations >= max_evals:
             break
         if deadline is not None and time.perf_counter() > deadline:
             break
