@@ -741,7 +741,7 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
         elif (res.status == st.INFEASIBLE or not feasible) and p0 is not None and p0.rho < 1.0:
             # The BMI did not certify phase 0's Schur point (W start too poor): no evidence of infeasibility;
             # take phase 0's step instead.
-            res.dxi, res.status = d0, res.status + " (phase 0 step taken)"
+            res.dxi, res.status = d0, st.PHASE0_STEP
             rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
         elif res.status == st.INFEASIBLE or not feasible:
             run.add(record(run.rho, 0.0))

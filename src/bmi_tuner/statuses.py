@@ -24,8 +24,9 @@ Inner statuses (``IterationRecord.bmi_status``)
 -----------------------------------------------
 LOCAL_OPTIMUM, BMI_STALLED (trust region collapsed), MAX_INNER, BMI_TIME_LIMIT, TIME_LIMIT,
 INFEASIBLE, SOLVER_FAILED, PHASE1_INCOMPLETE (phase 1 ran out of its budget while mu was still rising;
-the step is taken), PHASE1_INCOMPLETE_TIME (the same, on ``bmi_time_limit``), PHASE0 (phase 0 alone
-reached the target, no SDP), REFINE (a record of :mod:`bmi_tuner.refine`).
+the step is taken), PHASE1_INCOMPLETE_TIME (the same, on ``bmi_time_limit``), PHASE0 (phase 0's step taken without
+a BMI: it reached the target, or found no Schur point), PHASE0_STEP (the BMI did not certify phase 0's
+Schur point, so phase 0's step was taken instead: no evidence of infeasibility), REFINE (a record of :mod:`bmi_tuner.refine`).
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ PHASE1_INCOMPLETE = "phase1_incomplete"
 PHASE1_INCOMPLETE_TIME = "phase1_incomplete (bmi_time_limit)"
 REFINE = "refine"
 PHASE0 = "phase0"
+PHASE0_STEP = "phase0_step"
 
 #: Statuses of one BMI (``IterationRecord.bmi_status``).
 BMI_STATUSES = (LOCAL_OPTIMUM, BMI_STALLED, MAX_INNER, BMI_TIME_LIMIT, TIME_LIMIT, INFEASIBLE, SOLVER_FAILED,
-                PHASE1_INCOMPLETE, PHASE1_INCOMPLETE_TIME, PHASE0, REFINE)
+                PHASE1_INCOMPLETE, PHASE1_INCOMPLETE_TIME, PHASE0, PHASE0_STEP, REFINE)
