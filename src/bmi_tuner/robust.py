@@ -502,6 +502,7 @@ def robust_tune(
     ftol: float = 1e-3,
     solver: str = "CLARABEL",
     time_limit: float | None = None,
+    constraint: Callable[[np.ndarray], str] | None = None,
     progress: Callable[[RobustIterationRecord], None] | None = None,
     verbose: bool = False,
 ) -> RobustResult:
@@ -525,6 +526,10 @@ def robust_tune(
     solver : {"CLARABEL", "SCS"}
     time_limit : float or None
         s, checked between iterations.
+    constraint : callable, optional
+        ``constraint(xi) -> str``: an extra exact condition on a candidate that the linear model does not
+        see (empty string: satisfied; else the reason it is violated). Checked in the acceptance test
+        like rho; xi0 must satisfy it.
     progress : callable, optional
         Called with each :class:`RobustIterationRecord`.
     verbose : bool
@@ -567,6 +572,11 @@ def robust_tune(
         raise RobustStartError(f"rho(A(xi0)) = {rho:.6g} > rho_max = {rho_max:g}: the robust tuner keeps the nominal "
                                "decay bound, so start from a point that meets it (run bmi_tuner.tune with target "
                                "rho_max first) or raise rho_max")
+    if constraint is not None:
+        v.check_callable("constraint", constraint)
+        why0 = constraint(xi.copy())
+        if why0:
+            raise RobustStartError(f"xi0 violates the constraint: {why0}")
     gamma = hinf_norm(M.A, M.E, C)
     gamma0, rho0 = gamma, rho
     c_scale = float(np.linalg.norm(C, 2))  # the SDPs see C / c_scale and gamma / c_scale (BRLCertificate.c_scale)
@@ -610,6 +620,10 @@ def robust_tune(
             if rho_c > rho_max:
                 why = f"rho {rho_c:.4f} > rho_max"
                 continue
+            if constraint is not None:
+                why = constraint(cand.copy())
+                if why:
+                    continue
             g_c = hinf_norm(Mc.A, Mc.E, C)
             if g_c < gamma:
                 accepted, M_new, xi_new, rho_new, g_new, t_acc = f"t={t:g}", Mc, cand, rho_c, g_c, t

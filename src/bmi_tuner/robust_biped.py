@@ -39,7 +39,7 @@ from .errors import BMIOptionError
 from .robust import RobustModel, RobustResult, dc_gain, h2_norm, hinf_norm, robust_tune
 
 #: Keys of a scenario file.
-SCENARIO_KEYS = ("weights", "skip_first_stride", "rho_max", "max_iter", "trust_radius", "ftol", "time_limit")
+SCENARIO_KEYS = ("weights", "skip_first_stride", "max_decoupling_condition", "rho_max", "max_iter", "trust_radius", "ftol", "time_limit")
 
 
 def channel_weights(weights: dict | None = None) -> np.ndarray:
@@ -127,6 +127,35 @@ class BipedRobustSystem:
         return out
 
 
+#: Bound on the condition number of every decoupling matrix D_i(theta) = L_i Gamma_i(theta) along the
+#: orbit (an exact constraint of the robust tuner). Why: the linearization does not see D_i's
+#: conditioning (its derivative is multiplied by the output error, zero on the orbit), but off the orbit
+#: u = u* - D^-1 L (k0 e + k1 de) amplifies errors by it. Measured: without the bound, 12 robust
+#: iterations drove the human's left-stance D to cond 1.9e4; those gains commanded 1257 N m and lifted
+#: the stance foot in step 3 after the paper's -2 deg/s torso-roll perturbation (the tuned gains: cond
+#: <= 62, 76 N m, walking).
+MAX_DECOUPLING_CONDITION = 100.0
+
+
+def decoupling_condition(lin, xi, n_theta: int = 101) -> dict:
+    """{(subsystem, stance): max_theta cond(L_i Gamma_i(theta))} for xi (78,)."""
+    from biped_core.layout import Stance
+    from biped_core.poincare import SUBSYSTEMS, split_xi
+
+    Ls = split_xi(xi)
+    out = {}
+    for stance in (Stance.RIGHT, Stance.LEFT):
+        pf = lin.gait.phases[stance]
+        for sub in SUBSYSTEMS:
+            L = Ls[(sub.name, stance)]
+            worst = 0.0
+            for th in np.linspace(pf.theta_start, pf.theta_end, n_theta):
+                sv = np.linalg.svd(L @ lin.decoupling.gamma(sub, stance, th), compute_uv=False)
+                worst = max(worst, np.inf if sv[-1] == 0 else sv[0] / sv[-1])
+            out[(sub.name, stance.name.lower())] = float(worst)
+    return out
+
+
 @dataclass(frozen=True)
 class BipedRobustTuning:
     """Outcome of :func:`robust_tune_biped`: the generic result plus per-channel figures before/after."""
@@ -139,10 +168,12 @@ class BipedRobustTuning:
     weights: dict
     wall_s: float
     evaluation_s: float
+    decoupling_initial: dict = field(default_factory=dict)
+    decoupling_final: dict = field(default_factory=dict)
 
 
 def robust_tune_biped(dlin: DisturbanceLinearization, xi0, *, k0=900.0, k1=60.0, weights: dict | None = None,
-                      skip_first_stride: bool = True, rho_max: float = 0.5, max_iter: int = 20, trust_radius: float = 0.05, ftol: float = 1e-3,
+                      skip_first_stride: bool = True, max_decoupling_condition: float = MAX_DECOUPLING_CONDITION, rho_max: float = 0.5, max_iter: int = 20, trust_radius: float = 0.05, ftol: float = 1e-3,
                       time_limit: float | None = None, progress=None, verbose=False) -> BipedRobustTuning:
     """Minimize the biped's H-infinity bound from d (scaled, weighted) to the section state, rho <= rho_max."""
     t0 = time.perf_counter()
@@ -150,8 +181,16 @@ def robust_tune_biped(dlin: DisturbanceLinearization, xi0, *, k0=900.0, k1=60.0,
     sysm = BipedRobustSystem(dlin, k0, k1, w, skip_first_stride)
     xi0 = np.asarray(xi0, dtype=float)
     before = sysm.per_channel(xi0)
+    bound = max(float(max_decoupling_condition), 1.0)
+
+    def conditioning(xi):
+        worst = max(decoupling_condition(dlin.lin, xi).values())
+        return "" if worst <= bound else f"decoupling matrix cond {worst:.3g} > {bound:g}"
+
     res = robust_tune(sysm.evaluate, xi0, C=sysm.C, rho_max=rho_max, max_iter=max_iter, trust_radius=trust_radius,
-                      ftol=ftol, time_limit=time_limit, progress=progress, verbose=verbose)
+                      ftol=ftol, time_limit=time_limit, constraint=conditioning, progress=progress, verbose=verbose)
     after = sysm.per_channel(res.xi)
+    key = lambda d: {f"{a}_{b}": v for (a, b), v in d.items()}  # noqa: E731
     return BipedRobustTuning(res, xi0, np.asarray(res.xi), before, after, dict(zip(CHANNEL_NAMES, w.tolist())),
-                             time.perf_counter() - t0, sysm.seconds)
+                             time.perf_counter() - t0, sysm.seconds, key(decoupling_condition(dlin.lin, xi0)),
+                             key(decoupling_condition(dlin.lin, res.xi)))

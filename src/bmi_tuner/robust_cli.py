@@ -55,7 +55,8 @@ def run(args) -> int:
     dlin = linearize_disturbances(model, lin)
     print(f"orbit and disturbance linearization: {lin.build_s + dlin.build_s:.1f} s (once per gait)", flush=True)
     xi_start = np.load(start)
-    opts = {k: scen[k] for k in ("rho_max", "max_iter", "trust_radius", "ftol", "time_limit", "skip_first_stride") if k in scen}
+    opts = {k: scen[k] for k in ("rho_max", "max_iter", "trust_radius", "ftol", "time_limit", "skip_first_stride",
+                                 "max_decoupling_condition") if k in scen}
     opts.setdefault("max_iter", args.robust_iter)
     tuning = robust_tune_biped(dlin, xi_start, k0=args.k0, k1=args.k1, weights=scen.get("weights"),
                                progress=lambda r: print(format_robust_record(r), flush=True), **opts)
@@ -79,6 +80,7 @@ def run(args) -> int:
         "weights": tuning.weights, "skip_first_stride": opts.get("skip_first_stride", True),
         "channels_initial": tuning.channels_initial, "channels_final": tuning.channels_final,
         "wall_s": tuning.wall_s, "evaluation_s": tuning.evaluation_s,
+        "decoupling_condition_initial": tuning.decoupling_initial, "decoupling_condition_final": tuning.decoupling_final,
     }
     if res.gamma_final >= res.gamma_initial:
         print("the robust tuner did not lower the bound: not writing gains", file=sys.stderr)

@@ -144,3 +144,22 @@ def test_bad_inputs_raise_typed_errors():
         robust_tune(ev, np.zeros(1), C=np.eye(3))
     with pytest.raises(BMIShapeError, match="RobustModel"):
         robust_tune(lambda xi, s: (np.eye(2), np.ones((2, 1))), np.zeros(1))
+
+
+def test_exact_constraint_hook_holds_at_every_iterate():
+    """A = 0.3 + xi, E = C = 1: the optimum xi = -0.3 is cut off by the extra exact constraint xi >= -0.1
+    (which the SDP does not see: only the acceptance test checks it); the constrained optimum is
+    gamma = 1 / (1 - 0.2) = 1.25."""
+    ev = _affine(np.array([[0.3]]), [np.array([[1.0]])], np.array([[1.0]]))
+    seen = []
+
+    def constraint(xi):
+        seen.append(float(xi[0]))
+        return "" if xi[0] >= -0.1 else f"xi {xi[0]:.3f} < -0.1"
+
+    res = robust_tune(ev, np.zeros(1), constraint=constraint, max_iter=40)
+    assert res.xi[0] >= -0.1
+    assert res.gamma_final == pytest.approx(1.25, rel=5e-3)
+    assert any(x < -0.1 for x in seen)  # the hook did reject candidates
+    with pytest.raises(RobustStartError, match="constraint"):
+        robust_tune(ev, np.array([-0.2]), constraint=constraint)
