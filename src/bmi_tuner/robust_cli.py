@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from biped_core.cli_text import STDOUT
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "ros2_ws" / "config"
 
@@ -105,6 +107,9 @@ def run(args) -> int:
 
 
 def _write(path, report):
+    if str(path) == STDOUT:  # --json alone or --json -: the report on stdout (biped_core.cli_text)
+        sys.stdout.write(json.dumps(report, default=float) + "\n")
+        return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(report, indent=1, default=float))
