@@ -189,7 +189,7 @@ class PinnedInputs:
                  clock: Callable[[], float] = time.monotonic):  # fmt: skip
         from biped_core.pinning import PublisherPins
 
-        from .cdr import decoder
+        from biped_bag.cdr import decoder
         from .diagnostics import DiagnosticsReporter
 
         self._node = node
