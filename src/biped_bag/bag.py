@@ -384,8 +384,10 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
     if not bag_dir.is_dir():
         raise BagNotFoundError(f"bag directory {str(bag_dir)!r} does not exist (or is not a directory)")
     mcap_path = None
+    custom = None  # kept from an existing metadata.yaml (the time axis, ...): the summary does not hold it
     try:
         info = read_metadata(bag_dir)
+        custom = info.custom_data
         if len(info.files) == 1:
             mcap_path = bag_dir / info.files[0].path
     except (BagIncompleteError, BagFormatError):
@@ -414,6 +416,7 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
         has_record = any(mi.name == MCAP_METADATA_NAME for mi in summary.metadata_indexes)
         if scan.complete and has_record:
             info = bag_info_from_summary(summary, mcap_path.name)
+            info.custom_data = custom or info.custom_data
             write_metadata(bag_dir, info)
             return info
         if scan.complete:  # finalized without the rosbag2 record (an older bag): rewrite it with the record
@@ -447,6 +450,7 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
     rewrite(None)
     with open(tmp, "rb") as f:
         info = bag_info_from_summary(make_reader(f).get_summary(), mcap_path.name)
+    info.custom_data = custom or info.custom_data
     rewrite(mcap_metadata_record(info))
     if backup:
         os.replace(mcap_path, mcap_path.with_name(mcap_path.name + ".truncated"))
@@ -454,6 +458,7 @@ def recover(path: str | os.PathLike[str], *, backup: bool = True, compression: s
     with open(mcap_path, "rb") as f:
         summary = make_reader(f).get_summary()
     info = bag_info_from_summary(summary, mcap_path.name)
+    info.custom_data = custom or info.custom_data
     write_metadata(bag_dir, info)
     return info
 

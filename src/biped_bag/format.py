@@ -441,6 +441,10 @@ class BagInfo:
         }
 
 
+#: ``custom_data`` key of ``metadata.yaml`` naming the bag's time axis: ``"sim"`` (each message logged at its
+#: sim time, ``biped-recorder --use-sim-time``) or ``"wall"`` (the reception time).
+LOG_CLOCK_KEY = "biped.log_clock"
+
 #: Name of the MCAP metadata record in which rosbag2's mcap storage plugin stores the bag metadata.
 MCAP_METADATA_NAME = "rosbag2"
 
@@ -582,7 +586,11 @@ def format_info(info: BagInfo, bag_dir: str | os.PathLike[str], file_size: int |
     """Human-readable summary of a bag, laid out like ``ros2 bag info``."""
     import datetime
 
+    sim = (info.custom_data or {}).get(LOG_CLOCK_KEY) == "sim"
+
     def stamp(ns: int) -> str:
+        if sim:  # sim time from 0: a date would say 1970
+            return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d} s (sim time)"
         t = datetime.datetime.fromtimestamp(ns / 1e9)
         return f"{t.strftime('%b %d %Y %H:%M:%S')}.{ns % 1_000_000_000:09d} ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
 

@@ -62,6 +62,7 @@ from rclpy.node import Node
 
 from biped_bag.errors import BagArgumentError, BagExistsError, MessageTypeError
 from biped_bag.format import (
+    LOG_CLOCK_KEY,
     PARAMETER_EVENT_TYPE,
     PARAMETER_SNAPSHOT_TOPIC,
     import_message_class,
@@ -487,7 +488,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.validate()
         if args.max_duration is not None and not args.max_duration > 0:
             raise BagArgumentError(f"--max-duration must be > 0 s, got {args.max_duration}")
-        writer = BagWriter(args.bag, compression=args.compression, chunk_size=args.chunk_size, flush_period=args.flush_period)
+        writer = BagWriter(args.bag, compression=args.compression, chunk_size=args.chunk_size, flush_period=args.flush_period,
+                           custom_data={LOG_CLOCK_KEY: "sim" if args.use_sim_time else "wall"})
     except (BagArgumentError, BagExistsError, OSError) as exc:
         print(f"biped-recorder: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2

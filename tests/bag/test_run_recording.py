@@ -199,6 +199,7 @@ def test_recorded_run_reads_in_rosbags_and_mcap_ros2(recorded_run, tmp_path):
     stamps = [(log, decode_joint_state(data).header.stamp) for _t, log, data in bag.messages(["/biped/state"], raw=True)]
     assert stamps and all(log == st.sec * 1_000_000_000 + st.nanosec for log, st in stamps[1:])  # tick 0: stamp 0 -> log 0
     assert bag.info.starting_time_ns == 0 and bag.info.duration_ns >= stamps[-1][0]
+    assert bag.info.custom_data == {"biped.log_clock": "sim"}  # and metadata.yaml says so (biped-bag info)
     n = check_bag_reads_everywhere(recorded_run["bag"])
     assert n > 1000 and open_bag(recorded_run["bag"]).info.topic("/recorder/parameters").message_count >= 3
     print(f"\nrosbags and mcap_ros2 read all {n} messages of the run's bag")
