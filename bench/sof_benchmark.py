@@ -145,6 +145,8 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"unknown method(s) {bad}; choose from {METHODS}")
     probs = load_problems([x for x in args.only.split(",") if x] or None)
+    commit = git_commit()  # the code this process imports (a later commit does not change a running process)
+    dirty = subprocess.run(["git", "status", "--porcelain", "src"], cwd=REPO, capture_output=True, text=True).stdout.strip() != ""
     import bmi_tuner.baseline  # noqa: F401  (import cvxpy and scipy before the clocks start)
     import bmi_tuner.continuous  # noqa: F401
     rows = []
@@ -179,7 +181,7 @@ def main(argv=None) -> int:
         secs = [r[m]["seconds"] for r in rows]
         print(f"  {m:10s} {counts[m]:3d} / {total}  ({100.0 * counts[m] / max(total, 1):.0f} %), wall {sum(secs):.0f} s in all, median {np.median(secs):.2f} s")
     if args.json:
-        doc = {"benchmark": "sof_benchmark", "commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
+        doc = {"benchmark": "sof_benchmark", "commit": commit + ("+uncommitted src changes" if dirty else ""), "host": platform.node(), "cpus": os.cpu_count(),
                "python": sys.version.split()[0], "load_avg_at_end": os.getloadavg(), "h": args.h, "time_limit": args.time_limit,
                "alpha_ok": ALPHA_OK, "methods": methods, "success": counts, "problems": total, "rows": rows,
                "command": "python bench/sof_benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:])}

@@ -28,12 +28,14 @@ def test_balanced_coordinates_keep_the_spectrum(orbit_lin):
     assert np.allclose(AL @ AR, bj.A(xi0), rtol=1e-9, atol=1e-9 * np.abs(bj.A(xi0)).max())
 
 
+@pytest.mark.slow  # ~70 s on the shared machine: two BMIs of up to 30 SDPs and three Poincare sensitivities
 def test_two_bmi_iterations_lower_rho(orbit_lin):
-    """Deterministic (SCS, fixed start): two outer iterations take rho from 3.9 (unstable) to below half."""
+    """Deterministic (SCS, fixed start, default scale-free trust radius): two outer iterations take rho
+    from 3.9 (unstable) to below half."""
     res = tune_biped(orbit_lin, max_iter=2, target=0.5)
     assert res.rho_initial > 3
     assert res.result.iterations == 2
-    assert res.rho_final < 0.5 * res.rho_initial  # 3.888 -> 2.243 -> 1.571 (tuned_report.json)
+    assert res.rho_final < 0.5 * res.rho_initial  # 3.888 -> 0.918 -> 0.865 (phase 0, then the BMI)
     rhos = [r.rho for r in res.result.history]
     assert rhos[-1] < rhos[0]
     assert res.result.status == "max_iter"  # honest status: the target was not reached in 2 iterations
