@@ -56,7 +56,7 @@ def commit() -> str:
         return "unknown"
 
 
-def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: float) -> dict:
+def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: float, bmi_time_limit) -> dict:
     from bmi_tuner import tune
     from bmi_tuner.examples import planted_sof
     from bmi_tuner.linalg import spectral_radius
@@ -72,20 +72,23 @@ def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: f
         print(f"  BMI {r.iteration}: rho {r.rho_start:.4f} -> {r.rho:.4f}, mu {r.mu:.3g}, ||dxi|| {r.step_norm:.3g}, "
               f"{r.inner_iterations} SDPs, {r.seconds:.2f} s (solver {r.sdp_seconds:.2f} s), {r.bmi_status}", flush=True)
 
-    t0 = time.perf_counter()
-    res = tune(prob.jacobian, prob.sensitivity, prob.xi0, max_iter=max_iter, time_limit=time_limit, progress=line)
-    wall = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = tune(prob.jacobian, prob.sensitivity, prob.xi0, max_iter=max_iter, time_limit=time_limit,
+               bmi_time_limit=bmi_time_limit, progress=line)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n_sdp = sum(r.inner_iterations for r in res.history)
     sdp_s = sum(r.sdp_seconds for r in res.history)
     bmi_s = [r.seconds for r in res.history]
     rho = spectral_radius(prob.jacobian(res.xi))
     print(f"  {res.status}: rho {prob.rho0:.4f} -> {rho:.4f} in {res.iterations} BMIs, {wall:.1f} s "
-          f"({np.mean(bmi_s) if bmi_s else 0:.1f} s per BMI, {n_sdp} SDPs, {sdp_s / max(wall, 1e-9):.0%} in the solver); "
+          f"({np.mean(bmi_s) if bmi_s else 0:.1f} s per BMI, {n_sdp} SDPs, {sdp_s / max(wall, 1e-9):.0%} in the solver, "
+          f"one-off SDP setup {res.setup_seconds:.1f} s; CPU {cpu:.1f} s); "
           f"goal <= {GOAL_S:.0f} s: {'met' if wall <= GOAL_S and rho < 1 else 'NOT met'}", flush=True)
     return {
         "n": n, "p": p, "seed": seed, "blocks": [list(b) for b in blocks_for(n, p)],
         "rho0": prob.rho0, "rho_star": prob.rho_star, "rho_final": rho, "status": res.status, "message": res.message,
-        "iterations": res.iterations, "wall_s": wall, "build_s": build_s, "sdp_s": sdp_s, "n_sdp": n_sdp,
+        "iterations": res.iterations, "wall_s": wall, "cpu_s": cpu, "build_s": build_s, "sdp_s": sdp_s, "n_sdp": n_sdp,
+        "setup_s": res.setup_seconds, "bmi_time_limit": bmi_time_limit,
         "seconds_per_bmi": bmi_s, "sdp_seconds_per_bmi": [r.sdp_seconds for r in res.history],
         "inner_per_bmi": [r.inner_iterations for r in res.history],
         "goal_met": bool(wall <= GOAL_S and rho < 1.0),
@@ -99,6 +102,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rho0", type=float, default=1.5, help="spectral radius at the start")
     ap.add_argument("--max-iter", type=int, default=30)
     ap.add_argument("--time-limit", type=float, default=2 * GOAL_S, help="cap of one tuning, s")
+    ap.add_argument("--bmi-time-limit", type=float, default=None,
+                    help="cap of one BMI, s (default none: the one-off SDP canonicalization, ~1/5 of a tuning at these "
+                         "sizes, and a shared machine's load would otherwise end BMIs before their first solve)")
     ap.add_argument("--json", default=str(REPO / "bench" / "results" / "scale.json"))
     args = ap.parse_args(argv)
     sizes = []
@@ -116,11 +122,11 @@ def main(argv=None) -> int:
                "load_average": list(load), "python": platform.python_version()}
     print(f"machine: {machine['processor']}, {machine['cores']} cores, load average {load[0]:.2f} {load[1]:.2f} "
           f"{load[2]:.2f} (shared: timings vary)", flush=True)
-    runs = [run_one(n, p, seed, args.rho0, args.max_iter, args.time_limit) for n, p in sizes for seed in args.seeds]
+    runs = [run_one(n, p, seed, args.rho0, args.max_iter, args.time_limit, args.bmi_time_limit) for n, p in sizes for seed in args.seeds]
     doc = {"bench": "bench_scale", "commit": commit(), "machine": machine, "goal_s": GOAL_S, "runs": runs}
-    table = "\n".join(["| n | p | seed | rho0 -> rho | BMIs | s per BMI | total s | solver share |", "|---|---|---|---|---|---|---|---|"]
+    table = "\n".join(["| n | p | seed | rho0 -> rho | BMIs | s per BMI | total s | CPU s | solver share |", "|---|---|---|---|---|---|---|---|---|"]
                       + [f"| {r['n']} | {r['p']} | {r['seed']} | {r['rho0']:.3f} -> {r['rho_final']:.3f} | {r['iterations']} | "
-                         f"{np.mean(r['seconds_per_bmi']) if r['seconds_per_bmi'] else 0:.1f} | {r['wall_s']:.1f} | "
+                         f"{np.mean(r['seconds_per_bmi']) if r['seconds_per_bmi'] else 0:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
                          f"{r['sdp_s'] / max(r['wall_s'], 1e-9):.0%} |" for r in runs])
     print(table)
     write_results("bench_scale", doc, args.json, None, table)
