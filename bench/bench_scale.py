@@ -56,7 +56,13 @@ def commit() -> str:
         return "unknown"
 
 
-def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: float, bmi_time_limit) -> dict:
+#: Variants run for every problem: the tuner's defaults (phase 0, the nonsmooth descent on the linearized
+#: radius, then BMIs), and the paper's BMI alone (``phase0=False``), which measures the SDPs at this size.
+VARIANTS = {"default": {}, "bmi_only": {"phase0": False}}
+
+
+def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: float, bmi_time_limit,
+            variant: str = "default") -> dict:
     from bmi_tuner import tune
     from bmi_tuner.examples import planted_sof
     from bmi_tuner.linalg import spectral_radius
@@ -65,7 +71,7 @@ def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: f
     prob = planted_sof(n, blocks_for(n, p), rho0=rho0, seed=seed)
     build_s = time.perf_counter() - t0
     assert prob.p == p and prob.n == n, (prob.n, prob.p)
-    print(f"== n = {n}, p = {p}, seed {seed}: rho(xi0) = {prob.rho0:.4f}, rho(xi*) = {prob.rho_star:.4f} "
+    print(f"== n = {n}, p = {p}, seed {seed}, {variant}: rho(xi0) = {prob.rho0:.4f}, rho(xi*) = {prob.rho_star:.4f} "
           f"(problem built in {build_s:.1f} s)", flush=True)
 
     def line(r):
@@ -74,7 +80,7 @@ def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: f
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = tune(prob.jacobian, prob.sensitivity, prob.xi0, max_iter=max_iter, time_limit=time_limit,
-               bmi_time_limit=bmi_time_limit, progress=line)
+               bmi_time_limit=bmi_time_limit, progress=line, **VARIANTS[variant])
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n_sdp = sum(r.inner_iterations for r in res.history)
     sdp_s = sum(r.sdp_seconds for r in res.history)
@@ -85,7 +91,7 @@ def run_one(n: int, p: int, seed: int, rho0: float, max_iter: int, time_limit: f
           f"one-off SDP setup {res.setup_seconds:.1f} s; CPU {cpu:.1f} s); "
           f"goal <= {GOAL_S:.0f} s: {'met' if wall <= GOAL_S and rho < 1 else 'NOT met'}", flush=True)
     return {
-        "n": n, "p": p, "seed": seed, "blocks": [list(b) for b in blocks_for(n, p)],
+        "n": n, "p": p, "seed": seed, "variant": variant, "blocks": [list(b) for b in blocks_for(n, p)],
         "rho0": prob.rho0, "rho_star": prob.rho_star, "rho_final": rho, "status": res.status, "message": res.message,
         "iterations": res.iterations, "wall_s": wall, "cpu_s": cpu, "build_s": build_s, "sdp_s": sdp_s, "n_sdp": n_sdp,
         "setup_s": res.setup_seconds, "bmi_time_limit": bmi_time_limit,
@@ -99,6 +105,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", nargs="+", default=[f"{n}:{p}" for n, p in SIZES], help="n:p pairs (default 28:275 36:325)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--rho0", type=float, default=1.5, help="spectral radius at the start")
     ap.add_argument("--max-iter", type=int, default=30)
     ap.add_argument("--time-limit", type=float, default=2 * GOAL_S, help="cap of one tuning, s")
@@ -122,10 +129,11 @@ def main(argv=None) -> int:
                "load_average": list(load), "python": platform.python_version()}
     print(f"machine: {machine['processor']}, {machine['cores']} cores, load average {load[0]:.2f} {load[1]:.2f} "
           f"{load[2]:.2f} (shared: timings vary)", flush=True)
-    runs = [run_one(n, p, seed, args.rho0, args.max_iter, args.time_limit, args.bmi_time_limit) for n, p in sizes for seed in args.seeds]
+    runs = [run_one(n, p, seed, args.rho0, args.max_iter, args.time_limit, args.bmi_time_limit, variant)
+            for n, p in sizes for seed in args.seeds for variant in args.variants]
     doc = {"bench": "bench_scale", "commit": commit(), "machine": machine, "goal_s": GOAL_S, "runs": runs}
-    table = "\n".join(["| n | p | seed | rho0 -> rho | BMIs | s per BMI | total s | CPU s | solver share |", "|---|---|---|---|---|---|---|---|---|"]
-                      + [f"| {r['n']} | {r['p']} | {r['seed']} | {r['rho0']:.3f} -> {r['rho_final']:.3f} | {r['iterations']} | "
+    table = "\n".join(["| n | p | seed | variant | rho0 -> rho | BMIs | s per BMI | total s | CPU s | solver share |", "|---|---|---|---|---|---|---|---|---|---|"]
+                      + [f"| {r['n']} | {r['p']} | {r['seed']} | {r['variant']} | {r['rho0']:.3f} -> {r['rho_final']:.3f} | {r['iterations']} | "
                          f"{np.mean(r['seconds_per_bmi']) if r['seconds_per_bmi'] else 0:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
                          f"{r['sdp_s'] / max(r['wall_s'], 1e-9):.0%} |" for r in runs])
     print(table)
