@@ -34,7 +34,8 @@ def fd_jacobian(model, gait, xi, *, k0=900.0, k1=60.0, step: float = FD_STATE_ST
 
 
 def fd_sensitivity_error(lin, xi, dA, *, k0=900.0, k1=60.0, step: float = FD_PARAM_STEP, params=None) -> float:
-    """max |dA - dA_fd| / max |dA_fd| over the given parameters (default all 78): central differences of A."""
+    """max |dA - dA_fd| / max |dA_fd| over the given parameters (default all len(xi), any output degree):
+    central differences of A."""
     from .poincare import jacobian
 
     params = range(len(xi)) if params is None else params

@@ -260,3 +260,21 @@ def test_jacobian_rejects_bad_xi_length(coarse_lin):
 
     with pytest.raises(ValueError, match=r"\(D \+ 1\) \* 78"):
         jacobian(coarse_lin, np.zeros(100))
+
+
+def test_shipped_degree_3_gains_are_stable(coarse_lin):
+    """ros2_ws/config/tuned_d3.yaml (bmi-tune --output-degree 3) has 312 parameters and rho < 0.5; on
+    the coarse grid (200 RK4 steps, A to ~1e-6) its radius agrees with the report's to 1e-4."""
+    import json
+    from pathlib import Path
+
+    from biped_core.poincare import jacobian
+
+    cfg = Path(__file__).resolve().parents[2] / "ros2_ws" / "config"
+    hum, pro = load_gains_yaml(cfg / "tuned_d3.yaml")
+    xi = xi_from_gains(hum, pro)
+    assert hum.output_degree == pro.output_degree == 3 and xi.size == 312
+    rho = jacobian(coarse_lin, xi, k0=hum.k0, k1=hum.k1).spectral_radius
+    report = json.loads((cfg / "tuned_d3.json").read_text())
+    assert report["n_params"] == 312 and report["rho_final"] <= 0.5
+    assert rho == pytest.approx(report["rho_final"], rel=1e-4) and rho < 0.5
