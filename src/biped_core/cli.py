@@ -7,15 +7,16 @@ the problem and exit with status 2; they never print a traceback.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .cli_text import STDOUT, add_json_argument, emit_json, plain
 from .errors import GaitFileError, NonFiniteError, ParameterError, RobotFell, StateShapeError
 from .subject import SubjectMismatchError
+from .gains import DEFAULT_K0, DEFAULT_K1
 
 USER_ERRORS = (GaitFileError, ParameterError, StateShapeError, NonFiniteError, FileNotFoundError, SubjectMismatchError)
 
@@ -41,11 +42,11 @@ def gait_main(argv=None) -> int:
                    help="gait .npz whose design starts the search (default for an asymmetric subject: the shipped gait)")
     c = sub.add_parser("check", help="re-simulate the shipped (or given) gait through the full model")
     c.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
-    c.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(c)
     c.add_argument("--allow-subject-mismatch", action="store_true",
                    help="deliberate mismatch test: run a gait designed for another subject")
     pl = sub.add_parser("plot", help="PNGs of joints, torques, ground reaction forces and stick figures")
-    pl.add_argument("--gait", type=Path, default=None)
+    pl.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     pl.add_argument("--out", type=Path, required=True, help="output directory")
     for sp in (d, c, pl):
         sp.add_argument("--subject", type=Path, default=None,
@@ -69,11 +70,10 @@ def gait_main(argv=None) -> int:
 
             t0 = time.perf_counter()
             chk = check_gait(model, gait)
-            if args.json:
-                print(json.dumps({**chk.as_dict(), "subject": subject.name, "subject_fingerprint": subject.fingerprint(),
-                                  "gait_subject": (gait.subject or {}).get("name", "default"), "subject_mismatch": mismatch,
-                                  "two_step": not gait.symmetric}))
-            else:
+            emit_json({**chk.as_dict(), "subject": subject.name, "subject_fingerprint": subject.fingerprint(),
+                       "gait_subject": (gait.subject or {}).get("name", "default"), "subject_mismatch": mismatch,
+                       "two_step": not gait.symmetric}, args.json)
+            if args.json != STDOUT:
                 print(f"gait file            {args.gait or default_gait_path()}")
                 print(f"subject              {subject.name} ({subject.fingerprint()})"
                       + ("  MISMATCH TEST: the gait was designed for another subject" if mismatch else ""))
@@ -111,7 +111,13 @@ def _gait_design(model, args) -> int:
     if args.subject is not None and args.out is None:
         return _fail("--subject needs --out GAIT.npz (the shipped gait file is today's subject's)")
     spec = DesignSpec(speed=args.speed)
-    guess = Gait.load(args.guess).design if args.guess is not None else None
+    guess = None
+    if args.guess is not None and args.guess.suffix == ".npy":  # a two-step design vector saved by an earlier run
+        from .gait_design import TwoStepDesign
+
+        guess = TwoStepDesign.unpack(np.load(args.guess), spec.degree)
+    elif args.guess is not None:
+        guess = Gait.load(args.guess).design
     if model.is_symmetric:
         print(f"subject {model.subject.name}: symmetric legs, mirror design (one step, its mirror image the other)")
         res = design_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost, progress=print)
@@ -121,8 +127,14 @@ def _gait_design(model, args) -> int:
         if guess is None:
             guess = Gait.load().design  # start from the shipped symmetric gait
         res = design_two_step_gait(model, spec, guess=guess, max_iter=args.max_iter, optimize_cost=not args.no_cost,
-                                   progress=print)
+                                   progress=lambda line: print(line, flush=True),
+                                   checkpoint=str(Path(args.out).with_suffix(".design.npy")))
         steps = res.metrics
+        # keep the solved unknowns whatever the outcome (a later run can start from them: --guess FILE.npy)
+        keep = Path(args.out).with_suffix(".design.npy")
+        keep.parent.mkdir(parents=True, exist_ok=True)
+        np.save(keep, res.design.pack())
+        print(f"two-step design vector: {keep}")
     print(f"design: {res.status}: {res.message} ({res.wall_s:.0f} s)")
     if res.status != "converged":
         print("not writing a gait file: the design did not converge", file=sys.stderr)
@@ -148,9 +160,6 @@ def _gait_design(model, args) -> int:
             for side, s in zip(("right", "left"), steps)
         ]
     out_path = Path(args.out or default_gait_path())
-    if len(steps) == 2:  # keep the solved unknowns even if building the gait file fails
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        np.save(out_path.with_suffix(".design.npy"), res.design.pack())
     gait = Gait.from_design(model, res.design, spec, info)
     out = gait.save(out_path)
     print(f"wrote {out}")
@@ -163,20 +172,20 @@ def _gait_design(model, args) -> int:
 def sim_main(argv=None) -> int:
     """``biped-sim``: offline closed-loop walk of the decentralized controllers (no ROS)."""
     p = argparse.ArgumentParser(prog="biped-sim", description="Offline walk with the decentralized controllers.")
-    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--steps", type=int, default=10, help="steps to walk (10)")
     p.add_argument("--gains", default="initial", help="initial | FILE.yaml (ROS parameter file of both controllers)")
     p.add_argument("--perturb-deg-s", type=float, default=-2.0, help="added to every velocity component, deg/s")
-    p.add_argument("--gait", type=Path, default=None)
+    p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
+    _subject_args(p)
     args = p.parse_args(argv)
     from .closed_loop import decentralized_controller
     from .gait import Gait
     from .layout import NQ
-    from .model import build_model
     from .simulate import simulate
 
     try:
-        model = build_model()
         gait = Gait.load(args.gait)
+        model, _, _ = _subject_model(args, gait)
         if args.gains == "initial":
             ctrl = decentralized_controller(model, gait)
         else:
@@ -200,9 +209,26 @@ def sim_main(argv=None) -> int:
 
 
 def _mirror(gait):
-    from .layout import mirror_x
+    from .layout import Stance
 
-    return mirror_x(gait.x_star)
+    return gait.start_state(Stance.LEFT)  # the mirror of x* for a symmetric gait
+
+
+def _subject_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--subject", type=Path, default=None,
+                   help="subject/device YAML (ros2_ws/subjects/); default: today's subject")
+    p.add_argument("--allow-subject-mismatch", action="store_true",
+                   help="deliberate mismatch test: drive this subject's model with a gait designed for another")
+
+
+def _subject_model(args, gait):
+    """(model, subject, mismatch) for ``--subject``; refuses a gait designed for another subject."""
+    from .model import build_model
+    from .subject import check_subject_match, subject_or_default
+
+    subject = subject_or_default(args.subject)
+    ok = check_subject_match(gait.subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+    return build_model(subject), subject, not ok
 
 
 # --- biped-poincare -------------------------------------------------------------------------------------
@@ -238,20 +264,20 @@ def poincare_main(argv=None) -> int:
     """``biped-poincare``: A(xi), its spectrum and (with --check) the agreement with finite differences."""
     p = argparse.ArgumentParser(prog="biped-poincare", description="Poincaré-map Jacobian of the decentralized closed loop.")
     p.add_argument("--xi", default="initial", help="initial | gains.yaml | xi.npy/.txt (78 values)")
-    p.add_argument("--k0", type=float, default=900.0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
-    p.add_argument("--k1", type=float, default=60.0, help="output PD damping, 1/s (ignored for .yaml)")
-    p.add_argument("--gait", type=Path, default=None)
+    p.add_argument("--k0", type=float, default=DEFAULT_K0, help="output PD stiffness, 1/s^2 (ignored for .yaml)")
+    p.add_argument("--k1", type=float, default=DEFAULT_K1, help="output PD damping, 1/s (ignored for .yaml)")
+    p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--check", action="store_true", help="compare with central differences of the nonlinear map")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_argument(p)
     p.add_argument("--plot", type=Path, default=None, help="eigenvalue plot (PNG) with the unit circle")
+    _subject_args(p)
     args = p.parse_args(argv)
     from .gait import Gait
-    from .model import build_model
     from .poincare import jacobian, linearize_orbit
 
     try:
-        model = build_model()
         gait = Gait.load(args.gait)
+        model, subject, mismatch = _subject_model(args, gait)
         xi, k0, k1 = _xi_from_arg(args.xi, args.k0, args.k1)
     except USER_ERRORS as exc:
         return _fail(str(exc))
@@ -268,6 +294,10 @@ def poincare_main(argv=None) -> int:
         "spectral_radius": J.spectral_radius,
         "dominant_eigenvalues": [[float(e.real), float(e.imag)] for e in ev[:6]],
         "orbit_linearization_s": lin.build_s,
+        "subject": subject.name,
+        "subject_fingerprint": subject.fingerprint(),
+        "subject_mismatch": mismatch,
+        "two_step": not gait.symmetric,
         "jacobian_and_sensitivities_s": J.wall_s,
     }
     if args.check:
@@ -285,9 +315,8 @@ def poincare_main(argv=None) -> int:
         plot_eigenvalues(ev, args.plot, title=f"Poincaré map eigenvalues (rho = {J.spectral_radius:.4g})")
         out["plot"] = str(args.plot)
     out["wall_s"] = time.perf_counter() - t0
-    if args.json:
-        print(json.dumps(out))
-    else:
+    emit_json(out, args.json)
+    if args.json != STDOUT:
         print(f"Jacobian {J.A.shape[0]}x{J.A.shape[1]} (section {J.A_section.shape[0]}x{J.A_section.shape[1]}), "
               f"78 parameters (42 free of the output-matrix gauge)")
         print(f"spectral radius      {J.spectral_radius:.6g}")
@@ -305,13 +334,13 @@ def poincare_main(argv=None) -> int:
 def plot_walk_main(argv=None) -> int:
     """``biped-plot-walk``: the paper's Fig. 2 (torso phase portraits over a 50-step walk) and the
     deviation per stride on a log scale with the slope rho(A) predicts."""
-    p = argparse.ArgumentParser(prog="biped-plot-walk", description=plot_walk_main.__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="biped-plot-walk", description=plain(plot_walk_main.__doc__.split("\n")[0]))
     p.add_argument("--gains", default="tuned", help="tuned | tuned_bmi | initial | FILE.yaml")
-    p.add_argument("--steps", type=int, default=50)
-    p.add_argument("--perturb-deg-s", type=float, default=-2.0)
+    p.add_argument("--steps", type=int, default=50, help="steps to walk (50)")
+    p.add_argument("--perturb-deg-s", type=float, default=-2.0, help="added to every velocity component, deg/s (-2)")
     p.add_argument("--perturb-component", default="all",
                    help="a coordinate name (e.g. torso_roll) or 'all' (the nine velocity components)")
-    p.add_argument("--gait", type=Path, default=None)
+    p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, help="output directory for the PNGs")
     args = p.parse_args(argv)
     from .gains import initial_gains, xi_from_gains

@@ -185,7 +185,7 @@ class GainParameters:
                 node.declare_parameter(name, values[name], descriptors[name])
             except InvalidParameterTypeException as err:
                 what = ("output_degree is an integer: write 3, not 3.0" if name == "output_degree" else
-                        "gains are doubles: write 900.0, not 900, and [1.0, 0.0, ...] for matrices")
+                        "gains are doubles: write 1600.0, not 1600, and [1.0, 0.0, ...] for matrices")
                 raise ParameterError(f"parameter {name!r} of {node.get_name()} has the wrong type ({err}); {what}") from None
             except InvalidParameterValueException as err:
                 raise ParameterError(f"parameter {name!r} of {node.get_name()}: {err}") from None

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import statuses as st
 from ._sdp import LinearizedSDP, SDPSolution
-from .linalg import best_mu_cyclic, lyapunov_start_cyclic
+from .linalg import best_mu_cyclic, lyapunov_start_cyclic, product, spectral_radius
 
 #: Trust-region constants (dimensionless).
 _TR_GOOD, _TR_POOR = 0.5, 0.25
@@ -30,6 +30,8 @@ _R_COLLAPSED = 1e-9
 _LINE_SEARCH = (1.0, 0.5, 0.25)
 _EXTRAPOLATE = (2.0, 4.0, 8.0)
 _CROSSING_BISECTIONS = 8
+#: Relative margin of the Lyapunov start gamma = rho(A_hat) (1 + margin) (capped for Schur starts).
+_LYAP_MARGIN = 1e-2
 #: The SDP asks for mu >= 1.5 * floor (when the current point allows it) so that linearization errors
 #: still leave the exact mu above the floor.
 _FLOOR_SDP = 1.5
@@ -168,10 +170,12 @@ class BMISolver:
         return -wm * mu + we * float(d @ d)
 
     def _evaluate(self, s: _State, sol: SDPSolution, t: float) -> _Trial | None:
+        d_t = s.d + t * (sol.dxi - s.d)
+        if float(np.linalg.norm(d_t)) > self._max_step:
+            return None  # outside the outer radius (where the true Jacobian disagreed with the linearization)
         W_t, cond = normalize(_blend(s.W, sol.W, t))
         if W_t is None or cond > self.o["kappa"]:
             return None
-        d_t = s.d + t * (sol.dxi - s.d)
         mu_t = self._exact_mu(d_t, W_t)
         return _Trial(t, d_t, W_t, mu_t, self._merit(s, mu_t, d_t))
 
@@ -180,7 +184,12 @@ class BMISolver:
         """Start point: dxi = d0 (phase 0's step, or 0) with the Lyapunov matrix of A_hat(d0) / gamma,
         or the previous outer iteration's W if it certifies a larger mu."""
         o = self.o
-        W, _ = lyapunov_start_cyclic(_lin(self._F, self._S, d0), o["kappa"])
+        lin0 = _lin(self._F, self._S, d0)
+        # gamma = r (1 + margin) with the default 1 % margin, but at most halfway to 1 when r < 1, so that a
+        # Schur start (e.g. phase 0's point) starts with mu > 0
+        r = spectral_radius(product(lin0)) ** (1.0 / len(lin0))
+        margin = _LYAP_MARGIN if r >= 1.0 else min(_LYAP_MARGIN, max(0.5 * (1.0 - r) / max(r, 1e-300), 1e-9))
+        W, _ = lyapunov_start_cyclic(lin0, o["kappa"], rel_margin=margin)
         W, _ = normalize(W)
         mu = self._exact_mu(d0, W)
         if W_prev is not None:
@@ -261,14 +270,15 @@ class BMISolver:
         return None
 
     # -- the phase machine -----------------------------------------------------------------------
-    def solve(self, F, S, W_prev, bmi_deadline, total_deadline, *, d0=None, r0=1.0) -> BMIOutcome:
+    def solve(self, F, S, W_prev, bmi_deadline, total_deadline, *, d0=None, r0=1.0, max_step=math.inf) -> BMIOutcome:
         """One BMI at the factors F (list of m (n, n)) with sensitivities S (list of m (p, n, n)).
 
         W (and every candidate) is a tuple of m Lyapunov matrices (m = 1: one). ``d0`` is the start
-        step (phase 0's, default 0) and ``r0`` the initial trust radius of dxi (xi units).
+        step (phase 0's, default 0), ``r0`` the initial trust radius of dxi (xi units) and
+        ``max_step`` a bound on ``||dxi||`` (the outer radius; candidates beyond it are rejected).
         """
         o = self.o
-        self._F, self._S, self._r0 = F, S, r0
+        self._F, self._S, self._r0, self._max_step = F, S, r0, max_step
         self.sdp.set_outer(F, S)
         s = self._start(np.zeros(self.p) if d0 is None else np.asarray(d0, dtype=float), W_prev, r0)
         out = BMIOutcome(s.d, s.W, s.mu, st.MAX_INNER, mu_start=s.mu)
@@ -303,6 +313,7 @@ class BMISolver:
                 step = acc.t * math.sqrt(float((sol.dxi - s.d) @ (sol.dxi - s.d))) / s.r_xi
                 s.d, s.W, s.mu, s.f = acc.d, acc.W, acc.mu, acc.f
                 _update_trust_region(s, acc, ratio, step)
+                s.r_xi = min(s.r_xi, 2.0 * self._max_step)
                 small = decrease <= o["inner_ftol"] * max(1.0, abs(s.f))
             else:
                 _update_trust_region(s, None, 0.0, 0.0)

@@ -26,20 +26,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import matrix_balance
 
-from biped_core.gains import check_degree, elevate_xi, gains_from_xi, initial_gains, xi_from_gains
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1, check_degree, elevate_xi, gains_from_xi, initial_gains, xi_from_gains
 from biped_core.layout import MIRROR_X, Stance
 from biped_core.poincare import OrbitLinearization, jacobian
 
 from .algorithm import TuneResult, tune, tune_product
 
 
-#: Initial trust radius of each BMI in xi units. The output-matrix entries are dimensionless with
-#: xi0 entries of 0 or 1, so steps of a few tenths are the natural scale; the generic default
-#: (max(rho, 1) / ||[vec dA/dxi_k]||) is ~1e-4 here because some sensitivities are ~3e4, and the BMI then
-#: stalls at rho ~ 4 (measured on the shipped gait). From the shipped xi0 (rho 3.89) 0.3 diverges (rho up
-#: to 1.8e3, then the conic solver fails in iteration 9), 0.1 converges in five, 0.03 ends infeasible at
-#: rho 1.13 (``bmi-tune --trust-radius R --no-refine --no-proof --no-basin --out DIR/tuned.yaml``).
-DEFAULT_TRUST_RADIUS = 0.1
+#: Initial trust radius of each BMI in xi units: None, the tuner's scale-free default (the length of the
+#: first phase-0 step, lowered only when the true Jacobian disagrees with the linearization). Before
+#: phase 0 it had to be hand-picked here: the sensitivity-scale default (~1e-4, some dA/dxi ~ 3e4)
+#: stalled at rho ~ 4, 0.3 diverged (rho to 1.8e3), 0.1 converged in five, 0.03 ended infeasible at 1.13.
+#: ``bmi-tune --trust-radius R`` still sets it by hand.
+DEFAULT_TRUST_RADIUS = None
 #: Bound on cond(W). With 1e4 the certificate saturates before rho < 1 (measured), 1e6 does not.
 DEFAULT_KAPPA = 1e6
 
@@ -72,7 +71,9 @@ class BipedJacobian:
         from biped_core.poincare import section_basis
 
         self.V_R = section_basis(self.lin)
-        self.V_L = MIRROR_X @ self.V_R  # the left-stance section is the mirror image of the right one
+        # The left-stance section is the mirror image of the right one on a symmetric gait; an asymmetric
+        # (two-step) gait has its own.
+        self.V_L = MIRROR_X @ self.V_R if self.lin.gait.symmetric else section_basis(self.lin, Stance.LEFT)
         self._key = None
         self._val = None
         if self.T is None:
@@ -165,8 +166,8 @@ def tune_biped(
     lin: OrbitLinearization,
     xi0: np.ndarray | None = None,
     *,
-    k0: float = 900.0,
-    k1: float = 60.0,
+    k0: float = DEFAULT_K0,
+    k1: float = DEFAULT_K1,
     method: str = "paper",
     w: float = 1.0,
     max_iter: int = 10,
@@ -224,7 +225,7 @@ def tune_biped(
     )
 
 
-def refine_biped(lin: OrbitLinearization, xi: np.ndarray, *, k0: float = 900.0, k1: float = 60.0,
+def refine_biped(lin: OrbitLinearization, xi: np.ndarray, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1,
                  horizon: int = 10, max_iter: int = 200, time_limit: float | None = 600.0, progress=None,
                  verbose: bool = False):
     """Transient-growth refinement (:func:`bmi_tuner.refine.refine_transient`) of the biped's xi, in the

@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from biped_core.cli_text import STDOUT, add_json_argument, plain
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1
+
 from .biped import DEFAULT_TRUST_RADIUS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,27 +31,43 @@ DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="bmi-tune", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="bmi-tune", description=plain(__doc__.split("\n")[0]))
     p.add_argument("--w", type=float, default=1.0, help="weight of mu in the BMI objective (paper: 1)")
     p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
-                   help=f"initial trust radius of each BMI, xi units (default {DEFAULT_TRUST_RADIUS:g})")
-    p.add_argument("--method", choices=("paper", "per_step"), default="paper")
+                   help="initial trust radius of each BMI, xi units (default: scale-free, from the first phase-0 step)")
+    p.add_argument("--method", choices=("paper", "per_step"), default="paper",
+                   help="paper: the paper's BMI, one Lyapunov matrix for the two-step map (default); per_step: one per step (extension)")
     p.add_argument("--output-degree", type=int, default=0, metavar="D",
                    help="Bezier degree of the output matrices in the phase (0: the paper's 78 parameters; "
                         "D: (D + 1) * 78, e.g. 312 for 3); see docs/output_degree.md")
-    p.add_argument("--k0", type=float, default=900.0)
-    p.add_argument("--k1", type=float, default=60.0)
+    p.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain of both controllers, 1/s^2 ({DEFAULT_K0:g})")
+    p.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain of both controllers, 1/s ({DEFAULT_K1:g})")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
     p.add_argument("--no-proof", action="store_true", help="skip the closed-loop simulations")
     p.add_argument("--no-basin", action="store_true", help="skip the basin bisections")
     p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="tuned gains YAML")
-    p.add_argument("--json", type=Path, default=None, help="JSON report")
+    p.add_argument("--subject", type=Path, default=None,
+                   help="subject/device YAML (ros2_ws/subjects/); the gait must be designed for it")
+    p.add_argument("--allow-subject-mismatch", action="store_true",
+                   help="deliberate mismatch test: tune a gait designed for another subject")
+    p.add_argument("--out", type=Path, default=None,
+                   help="tuned gains YAML (default ros2_ws/config/tuned.yaml; tuned_<subject>.yaml with --subject)")
+    add_json_argument(p, "write the JSON report to PATH ('-', or --json alone: stdout)")
+    p.add_argument("--robust", action="store_true", help="H-infinity robust tuning from the tuned gains (docs/robust.md); writes robust.yaml")
+    p.add_argument("--scenarios", type=Path, default=None, help="with --robust: YAML of channel weights and options")
+    p.add_argument("--robust-start", type=Path, default=None, help="with --robust: start xi .npy (default tuned.xi.npy)")
+    p.add_argument("--robust-iter", type=int, default=20, help="with --robust: iterations (default 20)")
     args = p.parse_args(argv)
+    if args.out is None and args.subject is None:
+        args.out = DEFAULT_OUT
+    if args.robust:
+        from .robust_cli import run
+
+        return run(args)
 
     from biped_core.errors import GaitFileError, ParameterError
     from biped_core.gains import N_XI, check_degree, gains_from_xi, initial_gains, xi_from_gains
@@ -60,6 +79,8 @@ def main(argv=None) -> int:
     from .algorithm import format_record
     from .biped import refine_biped, tune_biped
 
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
     try:
         check_degree(args.output_degree, "--output-degree")
     except ParameterError as exc:
@@ -67,11 +88,15 @@ def main(argv=None) -> int:
         return 2
     try:
         gait = Gait.load(args.gait)
-    except GaitFileError as exc:
+        subject = subject_or_default(args.subject)
+        check_subject_match(gait.subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+    except (GaitFileError, SubjectMismatchError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.out is None:
+        args.out = DEFAULT_OUT if args.subject is None else DEFAULT_OUT.with_name(f"tuned_{subject.name}.yaml")
     gait_path = args.gait or default_gait_path()
-    model = build_model()
+    model = build_model(subject)
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     lin = linearize_orbit(model, gait)
@@ -100,6 +125,7 @@ def main(argv=None) -> int:
         "k0": args.k0,
         "k1": args.k1,
         "gait": str(gait_path),
+        "subject": subject.as_dict(),
         "rho_initial": tuning.rho_initial,
         "rho_final": tuning.rho_final,
         "status": res.status,
@@ -141,7 +167,8 @@ def main(argv=None) -> int:
         if ref.spectral_radius < tuning.rho_final:
             xi_final = ref.xi
     hum, pro = gains_from_xi(xi_final, k0=args.k0, k1=args.k1)
-    comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}:\n"
+    comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}"
+               f" for subject {subject.name} ({subject.fingerprint()}):\n"
                f"rho(A) {tuning.rho_initial:.4f} -> {jacobian(lin, xi_final, k0=args.k0, k1=args.k1).spectral_radius:.4f}")
     out = write_gains_yaml(args.out, hum, pro, comment)
     bmi_out = write_gains_yaml(args.out.with_name(args.out.stem + "_bmi" + args.out.suffix), *gains_from_xi(xi_bmi, k0=args.k0, k1=args.k1),
@@ -197,6 +224,9 @@ def _proof(model, gait_path, xi0, xi, args) -> dict:
 
 def _write_json(path, report):
     if path is None:
+        return
+    if str(path) == STDOUT:
+        print(json.dumps(report, default=float), flush=True)
         return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

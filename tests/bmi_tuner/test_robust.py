@@ -66,11 +66,14 @@ def test_certificate_brackets_the_norm_and_fails_below_it():
     g = hinf_norm(A, E, C)
     cert = brl_certificate(A, E, C)
     assert cert.certified
-    assert np.linalg.eigvalsh(_lmi(A, E, C, cert.X, cert.gamma))[0] > 0
+    # the LMI is solved for C / c_scale (the bound scales with C): check it that way
+    cs = cert.c_scale
+    assert cs == pytest.approx(np.linalg.norm(C, 2))
+    assert np.linalg.eigvalsh(_lmi(A, E, C / cs, cert.X, cert.gamma / cs))[0] > 0
     # the bound is tight: the SDP's optimum equals the swept norm to solver accuracy
     assert cert.gamma_opt == pytest.approx(g, rel=1e-4)
     # negative control: no X certifies a gamma below the norm; this X fails at 0.98 gamma
-    assert np.linalg.eigvalsh(_lmi(A, E, C, cert.X, 0.98 * g))[0] < 0
+    assert np.linalg.eigvalsh(_lmi(A, E, C / cs, cert.X, 0.98 * g / cs))[0] < 0
 
 
 def test_decoupled_planted_optimum():
@@ -141,3 +144,22 @@ def test_bad_inputs_raise_typed_errors():
         robust_tune(ev, np.zeros(1), C=np.eye(3))
     with pytest.raises(BMIShapeError, match="RobustModel"):
         robust_tune(lambda xi, s: (np.eye(2), np.ones((2, 1))), np.zeros(1))
+
+
+def test_exact_constraint_hook_holds_at_every_iterate():
+    """A = 0.3 + xi, E = C = 1: the optimum xi = -0.3 is cut off by the extra exact constraint xi >= -0.1
+    (which the SDP does not see: only the acceptance test checks it); the constrained optimum is
+    gamma = 1 / (1 - 0.2) = 1.25."""
+    ev = _affine(np.array([[0.3]]), [np.array([[1.0]])], np.array([[1.0]]))
+    seen = []
+
+    def constraint(xi):
+        seen.append(float(xi[0]))
+        return "" if xi[0] >= -0.1 else f"xi {xi[0]:.3f} < -0.1"
+
+    res = robust_tune(ev, np.zeros(1), constraint=constraint, max_iter=40)
+    assert res.xi[0] >= -0.1
+    assert res.gamma_final == pytest.approx(1.25, rel=5e-3)
+    assert any(x < -0.1 for x in seen)  # the hook did reject candidates
+    with pytest.raises(RobustStartError, match="constraint"):
+        robust_tune(ev, np.array([-0.2]), constraint=constraint)
