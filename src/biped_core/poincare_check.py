@@ -35,7 +35,8 @@ def fd_jacobian(model, gait, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = 
 
 
 def fd_sensitivity_error(lin, xi, dA, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_PARAM_STEP, params=None) -> float:
-    """max |dA - dA_fd| / max |dA_fd| over the given parameters (default all 78): central differences of A."""
+    """max |dA - dA_fd| / max |dA_fd| over the given parameters (default all len(xi), any output degree):
+    central differences of A."""
     from .poincare import jacobian
 
     params = range(len(xi)) if params is None else params
