@@ -13,8 +13,14 @@ The controllers run the paper's output-zeroing law with the tuned gains (``ros2_
 the robot starts at the gait's fixed point x* with the paper's -2 deg/s on the torso roll rate and walks
 ``--steps`` steps (default 4: ~2,000 ticks per run).
 
-Usage: ``python bench/bench_lockstep.py [--runs 2] [--steps 4] [--period 0.001]`` (after ``source ros2_ws/bootstrap.sh``).
-Figures depend on the load of the machine: the load average is printed first.
+Each lockstep run is followed by a run of the empty-transport floor (``bench/bench_floor.py``: the same
+processes, topics, QoS and executor, no work) of as many ticks, and the ratio of the two (wall s per sim
+s) is printed per pair and as the median: the load of the machine hits both alike, so the ratio is what
+the per-tick work outside the transport costs (``--no-floor`` skips it).
+
+Usage: ``python bench/bench_lockstep.py [--runs 2] [--steps 4] [--period 0.001] [--no-floor] [--json FILE]``
+(after ``source ros2_ws/bootstrap.sh``). Figures depend on the load of the machine: the load average is
+printed first.
 """
 
 from __future__ import annotations
@@ -140,6 +146,17 @@ def markers_ab(args) -> None:
               f"(median of {len(rows)} runs)")
 
 
+def floor_run(ticks: int, tmp: str) -> float:
+    """Wall s per sim s of the empty lockstep round trip (``bench/bench_floor.py``) over ``ticks`` ticks."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_floor", os.path.join(REPO, "bench", "bench_floor.py"))
+    floor = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(floor)
+    res = floor.one_run(ticks, 0.0, tmp)
+    return res["wall_s"] / (res["ticks"] * floor.PERIOD_NS * 1e-9)
+
+
 def ms(stats: dict, key: str) -> str:
     return f"{stats[key] * 1e3:.3f}"
 
@@ -153,6 +170,9 @@ def main() -> None:
         "--markers-ab", action="store_true",
         help="only lockstep, alternating runs with /biped/markers off (markers_rate 0) and on (default rate)",
     )  # fmt: skip
+    ap.add_argument("--lockstep-only", action="store_true", help="only the lockstep runs (and their floor runs)")
+    ap.add_argument("--no-floor", action="store_true", help="do not pair each lockstep run with a run of the empty-transport floor")
+    ap.add_argument("--json", metavar="FILE", help="write the lockstep and floor figures (with the commit and the load) to FILE")
     args = ap.parse_args()
     if args.markers_ab:
         markers_ab(args)
@@ -160,6 +180,7 @@ def main() -> None:
     print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:
         print(f"\n== lockstep, 3 processes, {1 / args.period:g} Hz")
+        pairs: list[tuple[float, float]] = []
         for r in range(args.runs):
             t0 = time.monotonic()
             res = run_graph("lockstep", args.period, tmp, steps=args.steps)
@@ -168,11 +189,28 @@ def main() -> None:
                 f"run {r + 1}: {s.ticks} ticks, {s.sim_time:.3f} s simulated in {s.wall_time:.3f} s -> "
                 f"{s.wall_per_sim:.2f} wall s per sim s ({s.status}; process start to exit {time.monotonic() - t0:.1f} s)"
             )
+            if not args.no_floor:
+                f = floor_run(s.ticks, tmp)
+                pairs.append((s.wall_per_sim, f))
+                print(f"  empty-transport floor, {s.ticks} ticks: {f:.2f} wall s per sim s -> lockstep / floor = {s.wall_per_sim / f:.2f}")
             tc = s.tick_compute
             print(f"  simulator work per tick (advance + measure + publish): p50 {ms(tc, 'p50')} / p90 {ms(tc, 'p90')} / p99 {ms(tc, 'p99')} ms")
             for name, st in res["controllers"].items():
                 cb = st["callback_s"]
                 print(f"  {name} callback per tick: p50 {ms(cb, 'p50')} / p90 {ms(cb, 'p90')} / p99 {ms(cb, 'p99')} ms (n = {cb['n']})")
+        if pairs:
+            a = np.array(pairs)
+            ratios = a[:, 0] / a[:, 1]
+            print(f"lockstep / floor: median {np.median(ratios):.2f} (runs: {', '.join(f'{x:.2f}' for x in ratios)}); "
+                  f"lockstep median {np.median(a[:, 0]):.2f}, floor median {np.median(a[:, 1]):.2f} wall s per sim s")
+            if args.json:
+                commit = subprocess.run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+                with open(args.json, "w") as fh:
+                    json.dump({"commit": commit, "load_average": os.getloadavg(), "cores": os.cpu_count(), "steps": args.steps,
+                               "lockstep_wall_per_sim": a[:, 0].tolist(), "floor_wall_per_sim": a[:, 1].tolist(),
+                               "ratio": ratios.tolist(), "ratio_median": float(np.median(ratios))}, fh, indent=1)  # fmt: skip
+        if args.lockstep_only:
+            return
         print("\n== controller callback in-process (synthetic messages, no transport)")
         for name, cb in in_process_callback_times().items():
             print(f"  {name}: p50 {ms(cb, 'p50')} / p90 {ms(cb, 'p90')} / p99 {ms(cb, 'p99')} ms (n = {cb['n']})")

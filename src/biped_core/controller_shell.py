@@ -22,7 +22,8 @@ Faults
 * **Rejected input** (a message its topic's check refuses: NaN, wrong names or lengths, a bad phase or
   quaternion): the tick is answered with the safe command, status WARN naming the topic and problem.
 * **Controller failure** (``command`` raises or returns non-finite torques): safe command, ERROR.
-* **Stale input**: ERROR naming the silent topics; when every topic is silent the safe command is
+* **Stale input**: ERROR naming the silent topics (WARN "inputs ended" when they are silent because
+  their pinned publisher left the graph: the simulator stopped at the end of a run); when every topic is silent the safe command is
   published at once and again every ``diagnostics_period``, stamped with the sim time extrapolated from
   the last tick (last stamp + elapsed wall time, in whole periods). The shell recovers by itself.
 
@@ -220,6 +221,10 @@ class ControllerShell:
         Indices of the actuated joints in a measurement's ``dq``.
     message_error : exception type
         What the checks raise for a bad message (its text is the problem reported).
+    publisher_left : callable
+        ``publisher_left(topic) -> bool``: the publisher the topic was pinned to has left the graph. Inputs
+        that go silent because their publisher left (the simulator stopped: the end of a run) are
+        reported as *ended* (WARN, counted in ``inputs_ended``), not as a stale-input fault.
     controller_for : callable
         ``controller_for(phase, stamp_ns) -> controller`` with ``command(measurement) -> (nu,)``.
     publish : callable
@@ -258,11 +263,13 @@ class ControllerShell:
         clock: Callable[[], float] = time.monotonic,
         perf_clock: Callable[[], float] = time.perf_counter,
         message_error: type = ValueError,
+        publisher_left: Callable[[str], bool] = lambda topic: False,
     ):
         self.nu = int(nu)
         self._joint_topic = joint_topic
         self._to_measurement, self._checks, self._joint_rates = to_measurement, dict(checks), joint_rates
         self._actuated, self._message_error = np.asarray(actuated, dtype=int), message_error
+        self._publisher_left = publisher_left
         self._controller_for, self._publish, self._report_fn = controller_for, publish, report
         self.safe_damping, self.input_timeout, self.diagnostics_period = float(safe_damping), float(input_timeout), float(diagnostics_period)
         self._period_ns = int(period_ns)
@@ -278,6 +285,8 @@ class ControllerShell:
         self.rejected_by_topic = {n: 0 for n in topic_names}
         self.controller_failures = 0
         self.stale_events = 0
+        self.inputs_ended = 0
+        self._ended = False
         self.stale_commands = 0
         self.gains_applied: list[dict] = []
         self.level, self.message = OK, ""
@@ -294,7 +303,7 @@ class ControllerShell:
         """The key/values of the diagnostic status."""
         out = {
             "answered": self.answered, "safe_ticks": self.safe_ticks, "rejected_ticks": self.rejected,
-            "controller_failures": self.controller_failures, "stale_events": self.stale_events,
+            "controller_failures": self.controller_failures, "stale_events": self.stale_events, "inputs_ended": self.inputs_ended,
             "stale_commands": self.stale_commands, "gains_applied": len(self.gains_applied), "safe_damping": self.safe_damping,
         }  # fmt: skip
         for name, n in self.rejected_by_topic.items():
@@ -424,7 +433,13 @@ class ControllerShell:
         entering, changed = not self._stale, set(stale) != set(self._stale)
         self._stale = stale
         if entering:
-            self.stale_events += 1
+            # silent because the publisher left the graph (the simulator stopped) is the end of the
+            # inputs, not a fault of a running graph
+            self._ended = all(self._publisher_left(t) for t in stale)
+            if self._ended:
+                self.inputs_ended += 1
+            else:
+                self.stale_events += 1
         if every and (changed or now - self._last_stale_command >= (self.diagnostics_period or 1.0)):
             stamp = self._extrapolated_stamp(now)
             self._safe(stamp, STALE)
@@ -434,14 +449,17 @@ class ControllerShell:
             what = "holding the safe command" if every else "answering ticks without them with the safe command"
             self._problem = f"no input on {names}"
             stamp = self._last_stale_stamp if every else (self.sync.last_complete or 0)
-            self.report(ERROR, f"stale input: no message on {names} for {max(stale.values()):.3g} s "
-                        f"(input_timeout {self.input_timeout:g} s); {what}", stamp)  # fmt: skip
+            if self._ended:
+                self.report(WARN, f"inputs ended: the publisher of {names} left the graph (the simulator stopped); {what}", stamp)
+            else:
+                self.report(ERROR, f"stale input: no message on {names} for {max(stale.values()):.3g} s "
+                            f"(input_timeout {self.input_timeout:g} s); {what}", stamp)  # fmt: skip
 
     def stats(self) -> dict:
         """The counters written to the node's ``stats_file``."""
         return {
             "answered": self.answered, "safe_ticks": self.safe_ticks, "rejected": self.rejected,
             "rejected_by_topic": dict(self.rejected_by_topic), "out_of_order": dict(self.sync.out_of_order),
-            "controller_failures": self.controller_failures, "stale_events": self.stale_events,
+            "controller_failures": self.controller_failures, "stale_events": self.stale_events, "inputs_ended": self.inputs_ended,
             "stale_commands": self.stale_commands, "dropped": self.sync.dropped, "gains_applied": list(self.gains_applied),
         }  # fmt: skip

@@ -114,6 +114,10 @@ class PublisherPins:
                 self.foreign_publishers[topic][n] = gid_text(g)
                 self._on_event(ERROR, topic, f"intrusion: {n} publishes on {topic} (GID {gid_text(g)}); only {pin[0]}'s messages are accepted")
 
+    def left(self, topic: str) -> bool:
+        """Whether ``topic`` was pinned and its publisher has left the graph (nothing pinned since)."""
+        return self.pinned[topic] is None and bool(self.pinned_nodes[topic])
+
     def accept(self, topic: str, gid: bytes) -> bool:
         """Whether a message of ``topic`` from publisher ``gid`` is taken (else it is counted and reported)."""
         if gid == self._gid[topic]:

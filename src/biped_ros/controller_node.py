@@ -200,7 +200,7 @@ class LocalControllerNode(Node):
             joint_rates=lambda m: local_joint_state_from_msg(subsystem, m)[1][actuated], actuated=actuated,
             controller_for=self.gains.controller_for, publish=self._publish, report=self._report,
             safe_damping=self.safe_damping, input_timeout=self.input_timeout, diagnostics_period=self.diagnostics_period,
-            period_ns=self._period_ns, clock=clock, message_error=MessageError,
+            period_ns=self._period_ns, clock=clock, message_error=MessageError, publisher_left=lambda t: self.inputs.pins.left(t),
         )  # fmt: skip
         self._sync = self.shell.sync
         # each sensor topic accepts one publisher (the simulator, or the only publisher: a test driver, a

@@ -148,3 +148,15 @@ def test_gains_applied_are_counted_and_reported(rig):
     sh, _, _, status, _ = rig
     sh.on_gains_applied(3 * PERIOD_NS, "k0 900 -> 1600")
     assert sh.counters()["gains_applied"] == 1 and status[-1][0] == cs.OK and "k0 900 -> 1600" in status[-1][1]
+
+
+def test_inputs_silent_because_their_publisher_left_are_an_end_not_a_stale_fault(rig):
+    """The end of a run: the simulator left the graph, its topics go silent. Still the safe command, but
+    reported as inputs ended (WARN) and not counted as a stale-input event."""
+    sh, clock, sent, status, _ = rig
+    sh._publisher_left = lambda topic: True
+    tick(sh, 0)
+    clock.t += 0.6
+    sh.watchdog()
+    assert sent[-1][2] == cs.STALE and sh.stale_events == 0 and sh.inputs_ended == 1
+    assert status[-1][0] == cs.WARN and "inputs ended: the publisher of /joints, /phase left the graph" in status[-1][1]
