@@ -73,21 +73,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from campaign import CampaignError, ResultsFile, add_arguments, identity_seed, job_key, pending, progress_line, run_jobs  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "ros2_ws" / "out" / "robustness.json"
 TUNED_YAML = REPO / "ros2_ws" / "config" / "tuned.yaml"
+ROBUST_YAML = REPO / "ros2_ws" / "config" / "robust.yaml"
 
 #: Integrator tolerance of the continuous walks (as biped_core.verification.WALK_RTOL).
 WALK_RTOL = 1e-9
@@ -119,11 +121,12 @@ class Condition:
     ground_height_m: float = 0.0
     imu_angle_deg: float = 0.0
     imu_rate_deg_s: float = 0.0
+    terrain_m: float = 0.0  # > 0: every step lands U(-terrain_m, terrain_m) above the previous patch (seeded)
 
     @property
     def exact_orbit(self) -> bool:
         """x* is still the plant's fixed point (after the event): rho_d is the rate."""
-        return not self.sampled and self.prosthesis_mass_scale == 1.0 and self.human_mass_scale == 1.0
+        return not self.sampled and self.prosthesis_mass_scale == 1.0 and self.human_mass_scale == 1.0 and not self.terrain_m
 
     @property
     def first_stride(self) -> int:
@@ -155,6 +158,9 @@ CONDITIONS = [
     Condition("prosthesis_latency_5ms", "latency 5 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=5),
     Condition("prosthesis_latency_10ms", "latency 10 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=10),
     Condition("control_500Hz", "control at 500 Hz", sampled=True, dt=2e-3),
+    # issue 17: a landing height at EVERY step, uniform in +/-2 cm relative to the previous patch, seeded
+    # (reading (c) runs --seeds of them); continuous control
+    Condition("terrain_2cm", "terrain +/-2 cm every step", terrain_m=0.02),
 ]
 
 #: Further levels, to find where each disturbance breaks the walk (``--set sweep``: reading (c), tuned gains).
@@ -179,15 +185,20 @@ assert len(CONDITION_BY_NAME) == len(CONDITIONS) + len(SWEEP_CONDITIONS), "condi
 _W: dict = {}
 
 
-def _init_worker(tuned_path: str):
+def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML), subject_path=None, gait_path=None,
+                 plant_subject_path=None):
     from biped_core.controllers import orbit_decoupling
     from biped_core.gait import Gait
     from biped_core.model import build_model
+    from biped_core.subject import subject_or_default
 
-    _W["model"] = build_model()
-    _W["gait"] = Gait.load()
+    _W["subject"] = subject_or_default(subject_path)
+    _W["plant_subject"] = subject_or_default(plant_subject_path) if plant_subject_path else _W["subject"]
+    _W["model"] = build_model(_W["subject"])
+    _W["gait"] = Gait.load(gait_path)
     _W["dec"] = orbit_decoupling(_W["model"], _W["gait"])
     _W["tuned_path"] = tuned_path
+    _W["robust_path"] = robust_path
     _W["plants"] = {}
 
 
@@ -195,15 +206,19 @@ def _gains(name: str):
     from biped_core.gains import initial_gains
     from biped_core.gains_io import load_gains_yaml
 
+    if name == "robust":
+        return load_gains_yaml(_W["robust_path"])
     return load_gains_yaml(_W["tuned_path"]) if name == "tuned" else initial_gains()
 
 
 def _plant(cond: Condition):
-    from biped_core.model import BodyParameters, build_model
+    from biped_core.model import build_model
 
     key = (cond.prosthesis_mass_scale, cond.human_mass_scale)
     if key not in _W["plants"]:
-        _W["plants"][key] = build_model(BodyParameters(prosthesis_mass_scale=key[0], human_mass_scale=key[1]))
+        subject = _W["plant_subject"]
+        _W["plants"][key] = build_model(subject.body_parameters(prosthesis_mass_scale=key[0], human_mass_scale=key[1]),
+                                        subject=subject)
     return _W["plants"][key]
 
 
@@ -270,6 +285,8 @@ def run_walk(job: tuple) -> dict:
     plant = _plant(cond)
     x0 = perturbed_state(gait, comp, amp)
     ground = ground_step(GROUND_STEP_INDEX, cond.ground_height_m) if cond.ground_height_m else ()
+    if cond.terrain_m:
+        ground = tuple(float(h) for h in np.random.default_rng(seed).uniform(-cond.terrain_m, cond.terrain_m, n_steps))
     t0 = time.perf_counter()
     if cond.sampled:
         res = simulate_sampled(plant, x0, ctrl, n_steps, dt=cond.dt, options=SimOptions(ground_heights=ground),
@@ -300,21 +317,48 @@ def run_walk(job: tuple) -> dict:
 # --- jobs and summaries -----------------------------------------------------------------------------
 
 
-def make_jobs(conditions, gains, readings, components, n_steps) -> list[tuple]:
+def walk_key(condition: str, gains: str, reading: str, component, amplitude_deg_s: float, terrain_seed=None) -> str:
+    """The identity of a walk (:func:`campaign.job_key`): condition, gains, reading, component, amplitude, and
+    for a terrain condition the terrain seed (each seed is another walk)."""
+    ident = (condition, gains, reading, component, float(amplitude_deg_s))
+    return job_key(ident if terrain_seed is None else (*ident, int(terrain_seed)))
+
+
+def _terrain_seed(condition: str, seed):
+    """The seed is part of a terrain walk's identity (it draws the ground), and of no other walk's."""
+    cond = CONDITION_BY_NAME.get(condition)
+    return seed if cond is not None and cond.terrain_m else None
+
+
+def job_walk_key(job: tuple) -> str:
+    return walk_key(*job[:5], _terrain_seed(job[0], job[6]))
+
+
+def result_walk_key(w: dict) -> str:
+    return walk_key(w["condition"], w["gains"], w["reading"], w["component"], w["amplitude_deg_s"],
+                    _terrain_seed(w["condition"], w.get("seed")))
+
+
+def make_jobs(conditions, gains, readings, components, n_steps, seeds: int = 10) -> list[tuple]:
+    """``(condition, gains, reading, component, amplitude deg/s, steps, seed)`` of every walk; the noise seed is
+    :func:`campaign.identity_seed` of the walk's identity, so any subset of a campaign draws the same noise
+    for its walks as the full campaign. A terrain condition runs reading (c) once per terrain seed 0..seeds-1
+    (the seed draws the landing heights and is part of the walk's identity)."""
     jobs = []
     for cond in conditions:
         for g in gains:
-            seed = 0
+            if cond.terrain_m:  # reading (c) only, one walk per terrain seed
+                jobs += [(cond.name, g, "c", None, 0.0, n_steps, k) for k in range(seeds)] if "c" in readings else []
+                continue
+            walks = []
             if "a" in readings:
-                for c in components:
-                    for a in (-AMPLITUDE_DEG_S, AMPLITUDE_DEG_S):
-                        jobs.append((cond.name, g, "a", c, a, n_steps, seed))
-                        seed += 1
+                walks += [("a", c, a) for c in components for a in (-AMPLITUDE_DEG_S, AMPLITUDE_DEG_S)]
             if "b" in readings:
-                jobs.append((cond.name, g, "b", None, -AMPLITUDE_DEG_S, n_steps, seed))
-                seed += 1
+                walks.append(("b", None, -AMPLITUDE_DEG_S))
             if "c" in readings:
-                jobs.append((cond.name, g, "c", None, 0.0, n_steps, seed))
+                walks.append(("c", None, 0.0))
+            for reading, comp, amp in walks:
+                jobs.append((cond.name, g, reading, comp, amp, n_steps, identity_seed(walk_key(cond.name, g, reading, comp, amp))))
     return jobs
 
 
@@ -346,6 +390,11 @@ def summarize(walks: list[dict], conditions, gains) -> list[dict]:
                     w = one[0]
                     row[r] = {k: w[k] for k in ("steps", "completed", "status", "reason", "rate", "final_deviation",
                                                 "peak_deviation", "final_stride_difference")}
+                    if len(one) > 1:  # terrain seeds: the table shows completed / walks
+                        row[r].update(walks=len(one), walked=sum(x["completed"] for x in one),
+                                      steps=min(x["steps"] for x in one), completed=all(x["completed"] for x in one),
+                                      fell_seeds=[x["seed"] for x in one if not x["completed"]],
+                                      reasons=sorted({x["reason"] for x in one if x["reason"]}))
             rows.append(row)
     return rows
 
@@ -355,6 +404,8 @@ def _f(v, fmt=".2f"):
 
 
 def _steps(r: dict, n: int) -> str:
+    if "walks" in r:
+        return f"{r['walked']}/{r['walks']} seeds (min {r['steps']})"
     return f"{r['steps']}" if r["completed"] else f"**{r['steps']}** (fell)"
 
 
@@ -392,7 +443,7 @@ def markdown_tables(rows: list[dict], n_steps: int, n_a: int, readings=("a", "b"
     return "\n".join(out)
 
 
-def linear_prediction(tuned_path) -> dict:
+def linear_prediction(tuned_path, subject_path=None, gait_path=None) -> dict:
     """rho(A) and the largest ||A^k|| of the linearized two-step map for both gain sets (nominal model)."""
     from biped_core.gait import Gait
     from biped_core.gains import initial_gains, xi_from_gains
@@ -401,7 +452,9 @@ def linear_prediction(tuned_path) -> dict:
     from biped_core.poincare import jacobian, linearize_orbit
     from biped_core.verification import max_transient_gain
 
-    lin = linearize_orbit(build_model(), Gait.load())
+    from biped_core.subject import subject_or_default
+
+    lin = linearize_orbit(build_model(subject_or_default(subject_path)), Gait.load(gait_path))
     out = {}
     for name, (h, p) in (("tuned", load_gains_yaml(tuned_path)), ("initial", initial_gains())):
         J = jacobian(lin, xi_from_gains(h, p), k0=h.k0, k1=h.k1)
@@ -418,21 +471,29 @@ def _git_commit() -> str:
 
 
 def build_parser():
-    ap = argparse.ArgumentParser(prog="bench/robustness.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--workers", type=int, default=2, help="simulation processes (2)")
+    from biped_core.cli_text import plain
+
+    ap = argparse.ArgumentParser(prog="bench/robustness.py", description=plain(__doc__.split("\n\n")[0]))
     ap.add_argument("--steps", type=int, default=50, help="steps per walk (50)")
-    ap.add_argument("--gains", nargs="+", choices=["tuned", "initial"], help="(tuned initial; sweep: tuned)")
+    ap.add_argument("--gains", nargs="+", choices=["tuned", "robust", "initial"], help="(tuned initial; sweep: tuned)")
     ap.add_argument("--tuned", default=str(TUNED_YAML), help="parameter YAML of the tuned gains")
+    ap.add_argument("--robust", default=str(ROBUST_YAML), help="parameter YAML of the robust gains (--gains robust)")
+    ap.add_argument("--seeds", type=int, default=10, help="terrain seeds of reading (c) of terrain_* conditions (10)")
     ap.add_argument("--readings", nargs="+", choices=["a", "b", "c"], help="(a b c; sweep: c)")
     ap.add_argument("--components", default="0,1,2,3,4,5,6,7,8", help="velocity components of reading (a)")
     ap.add_argument("--set", choices=sorted(SETS), default="main",
                     help="main: the issue's conditions; sweep: finer levels (default readings c, gains tuned)")
     ap.add_argument("--conditions", nargs="+", metavar="NAME", help="a subset of the set's conditions (default: all)")
     ap.add_argument("--list", action="store_true", help="list the conditions and exit")
-    ap.add_argument("--json", help=f"write everything here ({DEFAULT_JSON.relative_to(REPO)}; "
-                    "robustness_sweep.json for --set sweep)")
+    ap.add_argument("--json", nargs="?", const="-", metavar="PATH", help=f"results file: every walk is written to it as it finishes, the "
+                    f"tables at the end ({DEFAULT_JSON.relative_to(REPO)}; robustness_sweep.json for --set sweep)")
+    add_arguments(ap)
     ap.add_argument("--markdown", help="also write the tables to this file")
     ap.add_argument("--no-linear", action="store_true", help="skip the linearized rho(A) (~10 s)")
+    ap.add_argument("--subject", help="subject/device YAML the controllers (and, by default, the plant) are built for")
+    ap.add_argument("--gait", help="gait .npz (default: the shipped one); must be designed for --subject")
+    ap.add_argument("--plant-subject", help="a mismatch test: the PLANT is this subject (the controllers keep --subject's model)")
+    ap.add_argument("--allow-subject-mismatch", action="store_true", help="run a gait designed for another subject than --subject")
     return ap
 
 
@@ -443,6 +504,10 @@ def main(argv=None) -> int:
     args.conditions = args.conditions or [c.name for c in pool_]
     args.gains = args.gains or (["tuned"] if sweep else ["tuned", "initial"])
     args.readings = args.readings or (["c"] if sweep else ["a", "b", "c"])
+    if args.json == "-":
+        print("robustness: --json needs a PATH: every walk is written to that results file as it finishes "
+              "(and --resume reads it back); stdout carries the progress", file=sys.stderr)
+        return 2
     args.json = args.json or str(DEFAULT_JSON.with_name("robustness_sweep.json") if sweep else DEFAULT_JSON)
     if args.list:
         for name, conds in SETS.items():
@@ -463,27 +528,55 @@ def main(argv=None) -> int:
     except ValueError:
         print(f"robustness: --components must be indices 0..8, got {args.components!r}", file=sys.stderr)
         return 2
+    from biped_core.gait import Gait
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
+    try:
+        subject = subject_or_default(args.subject)
+        gait_subject = Gait.load(args.gait).subject
+        check_subject_match(gait_subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+        plant_subject = subject_or_default(args.plant_subject) if args.plant_subject else subject
+    except (SubjectMismatchError, ValueError, FileNotFoundError) as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
     conditions = [CONDITION_BY_NAME[n] for n in args.conditions]
-    jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps)
+    jobs = make_jobs(conditions, args.gains, args.readings, components, args.steps, args.seeds)
     # the long (tuned, completing) walks first, so the pool does not end on one straggler
     jobs.sort(key=lambda j: (j[1] != "tuned", not CONDITION_BY_NAME[j[0]].sampled))
+    settings = {"steps": args.steps, "tuned_gains": os.path.relpath(args.tuned, REPO), "tuned_sha256": _file_sha256(args.tuned),
+                "amplitude_deg_s": AMPLITUDE_DEG_S, "ground_step_index": GROUND_STEP_INDEX, "walk_rtol": WALK_RTOL,
+                "subject": subject.fingerprint(), "plant_subject": plant_subject.fingerprint(), "gait": args.gait or "shipped"}
+    try:
+        results = ResultsFile(args.json, "bench/robustness.py", settings, result_walk_key, resume=args.resume)
+    except CampaignError as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
+    todo = pending(jobs, job_walk_key, results)
     t0 = time.perf_counter()
-    print(f"robustness: {len(jobs)} walks of {args.steps} steps on {args.workers} processes", flush=True)
-    walks = []
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("fork"),
-                             initializer=_init_worker, initargs=(args.tuned,)) as pool:
-        futures = {pool.submit(run_walk, j): j for j in jobs}
-        for i, fut in enumerate(as_completed(futures), 1):
-            w = fut.result()
-            walks.append(w)
+    where = f"dask {args.scheduler}" if args.scheduler else ("a dask LocalCluster of" if args.executor == "dask" else "")
+    print(f"robustness: {len(jobs)} walks of {args.steps} steps ({len(jobs) - len(todo)} already in {args.json}), "
+          f"{len(todo)} to run on {where} {args.workers} processes".replace("  ", " "), flush=True)
+    try:
+        for i, w in enumerate(run_jobs(todo, run_walk, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                                       initializer=_init_worker, initargs=(args.tuned, args.robust, args.subject, args.gait, args.plant_subject), module="robustness"), 1):
+            results.add(w)
             tag = "all 9" if w["component"] is None else f"dq[{w['component']}]"
-            print(f"  [{i}/{len(jobs)} {time.perf_counter() - t0:6.0f} s] {w['condition']:24s} {w['gains']:7s} ({w['reading']}) "
-                  f"{tag} {w['amplitude_deg_s']:+g}: {w['steps']} steps{'' if w['completed'] else ' FELL'}, "
-                  f"rho {_f(w['rate'])}, d_K {w['final_deviation']:.1e} ({w['wall_s']:.0f} s)", flush=True)
+            print(progress_line(i, len(todo), t0,
+                                f"{w['condition']:24s} {w['gains']:7s} ({w['reading']}) {tag} {w['amplitude_deg_s']:+g}: "
+                                f"{w['steps']} steps{'' if w['completed'] else ' FELL'}, rho {_f(w['rate'])}, "
+                                f"d_K {w['final_deviation']:.1e} ({w['wall_s']:.0f} s)"), flush=True)
+    except CampaignError as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
+    wanted = {job_walk_key(j) for j in jobs}
+    walks = [w for k, w in results.results.items() if k in wanted]
+    extra = [w for k, w in results.results.items() if k not in wanted]
+    if extra:
+        print(f"robustness: {len(extra)} walks of {args.json} are not part of this campaign: kept under 'extra_walks'")
     walks.sort(key=lambda w: (args.conditions.index(w["condition"]), w["gains"], w["reading"], str(w["component"]), w["amplitude_deg_s"]))
     wall = time.perf_counter() - t0
     rows = summarize(walks, conditions, args.gains)
-    linear = None if args.no_linear else linear_prediction(args.tuned)
+    linear = None if args.no_linear else linear_prediction(args.tuned, args.subject, args.gait)
     tables = markdown_tables(rows, args.steps, 2 * len(components), args.readings)
     print(tables)
     if linear:
@@ -496,9 +589,13 @@ def main(argv=None) -> int:
         "git_commit": _git_commit(),
         "host": platform.node(),
         "cpus": os.cpu_count(),
+        "complete": True,
         "wall_s": wall,
         "steps": args.steps,
         "workers": args.workers,
+        "executor": args.executor,
+        "scheduler": args.scheduler,
+        "resumed_walks": len(jobs) - len(todo),
         "components": components,
         "amplitude_deg_s": AMPLITUDE_DEG_S,
         "transient": TRANSIENT,
@@ -509,17 +606,33 @@ def main(argv=None) -> int:
         "ground_step_index": GROUND_STEP_INDEX,
         "walk_rtol": WALK_RTOL,
         "tuned_gains": os.path.relpath(args.tuned, REPO),
+        "robust_gains": os.path.relpath(args.robust, REPO) if "robust" in args.gains else None,
+        "seeds": args.seeds,
         "set": args.set,
         "readings": args.readings,
         "linear_prediction": linear,
+        "subject": subject.as_dict(),
+        "plant_subject": plant_subject.as_dict(),
+        "gait": args.gait or "shipped",
     }
-    doc = {"meta": meta, "conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
-           "summary": rows, "walks": walks, "markdown": tables}
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from results_io import write_results
-
-    write_results("robustness", doc, args.json, args.markdown, tables)
+    body = {"conditions": [asdict(c) | {"exact_orbit": c.exact_orbit, "first_stride": c.first_stride} for c in conditions],
+            "summary": rows, "walks": walks, "markdown": tables}
+    if extra:
+        body["extra_walks"] = extra
+    results.write(meta, body)
+    print(f"robustness: wrote {args.json}")
+    if args.markdown:
+        Path(args.markdown).write_text(tables + "\n")
     return 0
+
+
+def _file_sha256(path) -> str:
+    import hashlib
+
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return ""
 
 
 if __name__ == "__main__":

@@ -106,6 +106,7 @@ PARAMETERS = (
     ParamSpec("control_period", "double", 1e-3, "s", (0.0, 1.0), exclusive_low=True,
               doc="control period of the simulator (for the gain checks and stale-command stamps)"),  # fmt: skip
     ParamSpec("gait_file", "string", "", doc="gait file of the output-zeroing controller (empty: the shipped gait)"),
+    ParamSpec("subject_file", "string", "", doc="subject/device YAML the gait was designed for (empty: today's subject); a mismatch is refused"),
     ParamSpec("stats_file", "string", "", doc="at exit, write tick statistics and publish counts as JSON to this path (empty: do not)"),
     ParamSpec("safe_damping", "double", DEFAULT_SAFE_DAMPING, "N m s/rad", (0.0, MAX_SAFE_DAMPING), doc="joint damping of the safe command u = -d dq"),
     ParamSpec("input_timeout", "double", DEFAULT_INPUT_TIMEOUT, "s", (0.0, MAX_INPUT_TIMEOUT),
@@ -163,7 +164,8 @@ class LocalControllerNode(Node):
         self.safe_damping, self.input_timeout = values["safe_damping"], values["input_timeout"]
         self.diagnostics_period, self.gains_locked = values["diagnostics_period"], values["gains_locked"]
         try:
-            self.settings = ControllerSettings(control_period=values["control_period"], gait_file=values["gait_file"])
+            self.settings = ControllerSettings(control_period=values["control_period"], gait_file=values["gait_file"],
+                                               subject_file=values["subject_file"])
             self._period_ns = period_ns(self.settings.control_period)
         except ValueError as err:
             raise ParameterError(f"control_period: {err}") from None
@@ -204,7 +206,7 @@ class LocalControllerNode(Node):
         )  # fmt: skip
         self._sync = self.shell.sync
         # each sensor topic accepts one publisher (the simulator, or the only publisher: a test driver, a
-        # replay tool); messages are read-only views decoded from the CDR bytes (biped_ros.cdr)
+        # replay tool); messages are read-only views decoded from the CDR bytes (biped_bag.cdr)
         add = self.shell.sync.add
         self.inputs = PinnedInputs(self, topics, lambda topic, msg: add(topic, ns_from_stamp(msg.header.stamp), msg),
                                    expected={t.name: t.publisher for t in topics}, allow_sole=True, best_effort=self.best_effort_inputs)  # fmt: skip

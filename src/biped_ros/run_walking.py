@@ -16,12 +16,14 @@ with a message naming it. Ctrl-C / SIGTERM stop every child.
 
 Recording
 ---------
-Every run is recorded (:mod:`biped_ros.recorder`) unless ``--no-bag`` is given: into ``--bag DIR``, or
+Every run is recorded (:mod:`biped_bag.recorder`) unless ``--no-bag`` is given: into ``--bag DIR``, or
 by default into ``ros2_ws/bags/<UTC time>`` (``$BIPED_BAG_ROOT/<UTC time>`` when that variable is set).
+In lockstep the bag is on sim time (every message logged at its sim time, ``biped-recorder
+--use-sim-time``); ``--bag-clock wall`` logs the reception time instead (the realtime default).
 The recorder starts first and the simulator does not publish tick 0 before it subscribes to every topic
 of the graph. However the run ends -- normally, on SIGINT/SIGTERM, or because a child died -- the
 recorder is stopped last with SIGINT and up to :data:`RECORDER_GRACE` s to finalize the bag; if it
-could not (it was killed), the launcher recovers the bag itself (:func:`biped_ros.bag.recover`). The
+could not (it was killed), the launcher recovers the bag itself (:func:`biped_bag.bag.recover`). The
 last lines printed say where the bag is and how many messages it holds.
 
 Gains and the tuner
@@ -29,7 +31,7 @@ Gains and the tuner
 ``--gains tuned`` (the default) starts both controllers with ``ros2_ws/config/tuned.yaml`` (written by
 ``bmi-tune``: the paper's BMI plus the transient refinement), ``initial`` with xi0
 (:func:`biped_core.gains.initial_gains`), ``FILE`` with a parameter YAML. ``--tune-after N`` also starts
-the tuner node (:mod:`bmi_tuner.node`): it loads the tuned gains (``--tune-live``: runs the BMI at
+the tuner node (:mod:`bmi_tuner_node.node`): it loads the tuned gains (``--tune-live``: runs the BMI at
 start-up instead; minutes, and the simulator waits for it), watches the stance on ``/gait/phase``
 (nothing else), and pushes them to both controllers once step N has begun; the controllers apply them
 at the impact that ends step N, so steps N+1, ... walk with the tuned gains. The summary says when the
@@ -85,6 +87,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from biped_core.cli_text import plain
+
 from .launcher import ProcessGroup, describe_returncode
 from .param_files import ParameterFileError, controller_parameters, write_parameter_file
 from .summary import COMPLETED, FELL, RunSummary
@@ -106,11 +110,12 @@ NODE_MODULES = {
     HUMAN_NODE: "human_controller_node",
     PROSTHESIS_NODE: "prosthesis_controller_node",
     SIM_NODE: "biped_sim_node",
-    TUNER_NODE: "bmi_tuner.node",
+    TUNER_NODE: "bmi_tuner_node.node",
 }
 REPO = Path(__file__).resolve().parents[2]
 #: ``--gains`` names and their files (``initial``: the controllers' declared defaults, xi0).
-GAIN_FILES = {"tuned": REPO / "ros2_ws" / "config" / "tuned.yaml", "initial": None}
+GAIN_FILES = {"tuned": REPO / "ros2_ws" / "config" / "tuned.yaml", "initial": None,
+              "robust": REPO / "ros2_ws" / "config" / "robust.yaml"}  # bmi-tune --robust (docs/robust.md)
 #: ``--perturb-component`` default: reading (a) of the paper's test on the torso roll rate.
 DEFAULT_PERTURB_COMPONENT = "torso_roll"
 #: The paper's perturbation (deg/s); ``--tune-after`` runs default to 0 (see the module docstring).
@@ -128,9 +133,13 @@ class Interrupted(Exception):
 
 # --- recording --------------------------------------------------------------------------------------
 
-#: Node name of the bag recorder (``biped_ros.recorder``); the simulator waits for it before tick 0.
+#: Node name of the bag recorder (``biped_bag.recorder``); the simulator waits for it before tick 0.
 RECORDER_NODE = "recorder"
-RECORDER_MODULE = "biped_ros.recorder"
+RECORDER_MODULE = "biped_bag.recorder"
+#: The live view (``--foxglove``): a Foxglove WebSocket server of every topic (``biped_bag.live_view``).
+LIVE_VIEW_NODE = "foxglove_bridge"
+LIVE_VIEW_MODULE = "biped_bag.live_view"
+DEFAULT_FOXGLOVE_PORT = 8765
 
 
 def default_bag_root(env: dict | None = None) -> Path:
@@ -159,12 +168,26 @@ def extra_processes(args) -> list[tuple[str, list[str]]]:
     """HOOK: extra processes to start with the graph, as ``[(node name, argv), ...]``.
 
     Started before the nodes and stopped after them; the simulator waits until each of them
-    subscribes to every topic of the graph. Today: the bag recorder (unless ``--no-bag``).
+    subscribes to every topic of the graph. Today: the bag recorder (unless ``--no-bag``) and the live
+    view (``--foxglove``).
     """
     out = []
     if args.bag:
-        out.append((RECORDER_NODE, [sys.executable, "-m", RECORDER_MODULE, "--bag", str(args.bag)]))
+        clock = ["--use-sim-time"] if bag_clock(args) == "sim" else []
+        out.append((RECORDER_NODE, [sys.executable, "-m", RECORDER_MODULE, "--bag", str(args.bag), *clock]))
+    if getattr(args, "foxglove", None) is not None:
+        wall = [] if bag_clock(args) == "sim" else ["--wall-time"]
+        out.append((LIVE_VIEW_NODE, [sys.executable, "-m", LIVE_VIEW_MODULE, "--port", str(args.foxglove), *wall]))
     return out
+
+
+def bag_clock(args) -> str:
+    """``"sim"`` or ``"wall"``: the bag's time axis (``--bag-clock``; default sim time in lockstep, wall time
+    in realtime)."""
+    choice = getattr(args, "bag_clock", None)
+    if choice:
+        return choice
+    return "sim" if getattr(args, "mode", "lockstep") == "lockstep" else "wall"
 
 
 def tuner_command(args, result_path: str) -> tuple[str, list[str]]:
@@ -177,10 +200,12 @@ def tuner_command(args, result_path: str) -> tuple[str, list[str]]:
         "-p", f"result_file:={result_path}",
         "-p", f"service_timeout:={float(args.startup_timeout)!r}",
         "-p", f"source:={'tune' if args.tune_live else 'cache'}",
-        "-p", f"gains_file:={GAIN_FILES['tuned']}",
+        "-p", f"gains_file:={subject_tuned_gains(args)}",
     ]  # fmt: skip
     if args.gait:
         ros += ["-p", f"gait_file:={os.path.abspath(args.gait)}"]
+    if getattr(args, "subject", None):
+        ros += ["-p", f"subject_file:={os.path.abspath(args.subject)}"]
     return TUNER_NODE, [sys.executable, "-m", NODE_MODULES[TUNER_NODE], *ros]
 
 
@@ -199,10 +224,10 @@ def perturbation_vector(args) -> list[float]:
 def finalize_bag(bag_dir: str, recorder_code: int | None) -> str:
     """Make sure the recorded bag is readable; return the line that says where it is.
 
-    A bag whose recorder did not finalize it (killed, or died) is recovered (:func:`biped_ros.bag.recover`).
+    A bag whose recorder did not finalize it (killed, or died) is recovered (:func:`biped_bag.bag.recover`).
     """
-    from .bag import open_bag, recover
-    from .bag_errors import BagIncompleteError, BagNotFoundError
+    from biped_bag.bag import open_bag, recover
+    from biped_bag.errors import BagIncompleteError, BagNotFoundError
 
     how = "finalized by the recorder"
     try:
@@ -226,18 +251,22 @@ def finalize_bag(bag_dir: str, recorder_code: int | None) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="biped-run", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="biped-run", description=plain(__doc__.split("\n\n")[0]))
     from biped_core.layout import COORDINATE_NAMES
 
     p.add_argument("--steps", type=int, default=50, help="steps to walk (impacts), >= 1 (50)")
     p.add_argument(
         "--gains",
         default="tuned",
-        help="'tuned' (default: ros2_ws/config/tuned.yaml, the BMI result written by bmi-tune), 'initial' "
+        help="'tuned' (default: ros2_ws/config/tuned.yaml, the BMI result written by bmi-tune), 'robust' "
+        "(ros2_ws/config/robust.yaml, bmi-tune --robust), 'initial' "
         "(xi0 from physical intuition) or a parameter YAML FILE for the controllers (/human_controller:, "
         "/prosthesis_controller: or /**)",
     )
-    p.add_argument("--gait", metavar="FILE", help="gait file for the controllers (their gait_file parameter)")
+    p.add_argument("--gait", metavar="FILE", help="gait file for the simulator and the controllers (their gait_file parameter)")
+    p.add_argument("--subject", metavar="FILE",
+                   help="subject/device YAML (ros2_ws/subjects/): the simulator, both controllers and the tuner use its model; "
+                   "the gait defaults to FILE's sibling STEM.gait.npz and '--gains tuned' to ros2_ws/config/tuned_NAME.yaml")
     p.add_argument(
         "--perturb-deg-s", type=float, default=None,
         help=f"amplitude of the initial velocity perturbation at x*, deg/s (default {DEFAULT_PERTURB_DEG_S:g}, the paper's "
@@ -266,6 +295,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec = p.add_mutually_exclusive_group()
     rec.add_argument("--bag", metavar="DIR", help="record into this bag directory (default: ros2_ws/bags/<UTC time>)")
     rec.add_argument("--no-bag", action="store_true", help="do not record the run")
+    p.add_argument("--foxglove", type=int, nargs="?", const=DEFAULT_FOXGLOVE_PORT, metavar="PORT",
+                   help=f"serve the running graph live over the Foxglove WebSocket protocol on PORT "
+                        f"({DEFAULT_FOXGLOVE_PORT}); open ws://localhost:PORT in Foxglove (docs/bags.md)")
+    p.add_argument("--bag-clock", choices=("sim", "wall"),
+                   help="the bag's time axis: sim (each message at its sim time: biped-recorder --use-sim-time; "
+                        "the default in lockstep) or wall (the reception time; the default in realtime)")
     p.add_argument("--period", type=float, default=1e-3, help="control period, s (0.001)")
     p.add_argument("--real-time-factor", type=float, default=1.0, metavar="R",
                    help="realtime mode: sim seconds per wall second (1); below 1 for a machine that cannot hold the control rate")
@@ -338,6 +373,8 @@ def controller_parameter_sections(args) -> dict[str, dict]:
     overrides = {"control_period": float(args.period)}
     if args.gait:
         overrides["gait_file"] = os.path.abspath(args.gait)
+    if getattr(args, "subject", None):
+        overrides["subject_file"] = os.path.abspath(args.subject)
     out = {}
     path = gains_file(args.gains)
     for node, sub in ((HUMAN_NODE, HUMAN), (PROSTHESIS_NODE, PROSTHESIS)):
@@ -353,6 +390,49 @@ def controller_parameter_sections(args) -> dict[str, dict]:
             values.update(overrides)
             out[node] = values
     return out
+
+
+def subject_gait_file(subject_file: str) -> Path:
+    """The gait designed for a subject file: its sibling ``STEM.gait.npz`` (``biped-gait design --subject FILE
+    --out ros2_ws/subjects/STEM.gait.npz``)."""
+    p = Path(subject_file)
+    return p.with_name(p.stem + ".gait.npz")
+
+
+def subject_tuned_gains(args) -> Path:
+    """The tuned gains of ``--subject`` (``bmi-tune --subject FILE`` writes ros2_ws/config/tuned_NAME.yaml);
+    today's tuned.yaml without ``--subject``."""
+    if not getattr(args, "subject", None):
+        return GAIN_FILES["tuned"]
+    from biped_core.subject import load_subject
+
+    return GAIN_FILES["tuned"].with_name(f"tuned_{load_subject(args.subject).name}.yaml")
+
+
+def resolve_subject(args) -> None:
+    """With ``--subject``: default ``--gait`` to the subject's gait and ``--gains tuned`` to its tuned gains,
+    and refuse a gait designed for another subject (``ValueError`` with the fix)."""
+    from biped_core.errors import GaitFileError
+    from biped_core.gait import Gait
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
+    try:
+        subject = subject_or_default(args.subject)
+    except (ValueError, FileNotFoundError) as err:
+        raise ValueError(f"--subject: {err}") from None
+    if args.subject and not args.gait and subject_gait_file(args.subject).is_file():
+        args.gait = str(subject_gait_file(args.subject))
+    try:
+        gait = Gait.load(args.gait)
+        check_subject_match(gait.subject, subject, what="--subject")
+    except (GaitFileError, SubjectMismatchError) as err:
+        raise ValueError(f"--gait: {err}") from None
+    if args.subject and args.gains == "tuned":
+        tuned = subject_tuned_gains(args)
+        if not tuned.is_file():
+            raise ValueError(f"--subject {args.subject}: no tuned gains {tuned}; run bmi-tune --subject {args.subject} "
+                             f"--gait {args.gait} (or pass --gains initial|FILE)")
+        args.gains = str(tuned)
 
 
 def gains_file(gains: str):
@@ -388,6 +468,10 @@ def node_commands(args, summary_path: str, wait_for: list[str], params_file: str
         "-p", f"startup_timeout:={float(args.startup_timeout)!r}",
         "-p", f"lockstep_timeout:={float(args.lockstep_timeout)!r}",
     ]  # fmt: skip
+    if args.gait:
+        sim_args += ["-p", f"gait_file:={os.path.abspath(args.gait)}"]
+    if getattr(args, "subject", None):
+        sim_args += ["-p", f"subject_file:={os.path.abspath(args.subject)}"]
     if wait_for:
         sim_args += ["-p", "wait_for_nodes:=[" + ", ".join(f"'{n}'" for n in wait_for) + "]"]
     if wait_for_subscribers:
@@ -434,6 +518,7 @@ def check_arguments(args) -> None:
     if args.bag and os.path.exists(args.bag) and (not os.path.isdir(args.bag) or os.listdir(args.bag)):
         raise ValueError(f"--bag {args.bag!r} exists and is not an empty directory")
     netns_assignments(args.netns)
+    resolve_subject(args)
     if args.gait:
         from biped_core.errors import GaitFileError
         from biped_core.gait import Gait
@@ -474,7 +559,8 @@ def _impact_ending(summary, t: float) -> int | None:
 
 def _gains_lines(args, summary, stats_dir: str, tuner_result: str | None) -> list[str]:
     """What the gains were and when they changed: the start set, the tuner's push, each controller's application."""
-    start = {"tuned": f"tuned ({GAIN_FILES['tuned']})", "initial": "initial (xi0)"}.get(args.gains, f"from {args.gains}")
+    start = {"tuned": f"tuned ({GAIN_FILES['tuned']})", "robust": f"robust ({GAIN_FILES['robust']})",
+             "initial": "initial (xi0)"}.get(args.gains, f"from {args.gains}")
     lines = [f"  gains at the start: {start}"]
     if tuner_result is not None:
         try:

@@ -69,7 +69,7 @@ class BipedSimNode(Node):
         self.settings = s = SimSettings.from_values(declare_read_only(self, PARAMETERS))
         self.mode, self.dt, self.period_ns, self.steps = s.mode, s.dt, s.period_ns, s.steps
         self.marker_every, self.summary_file = s.marker_every, s.summary_file
-        self.model = build_model()
+        self.model = build_model(s.subject)
         self.plant = Plant(self.model, HybridState(0.0, s.x_start, s.stance0), s.dt, SimOptions(), s.noise)
         self.impacts: list[dict] = []
         self.reason = ""

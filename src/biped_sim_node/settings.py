@@ -21,6 +21,7 @@ SIM_TOPICS = tuple(t.name for t in TOPICS if t.publisher == "biped_sim")
 #: The simulator's parameters, all read-only (set at start).
 PARAMETERS = (
     ParamSpec("gait_file", "string", "", doc="gait file whose fixed point x* is the default initial state (empty: the shipped gait)"),
+    ParamSpec("subject_file", "string", "", doc="subject/device YAML of the simulated body (empty: today's subject); the gait must be designed for it"),
     ParamSpec("mode", "string", "lockstep", choices=MODES, doc="lockstep (deterministic: wait for both commands of each tick) or realtime"),
     ParamSpec("control_period", "double", 1e-3, "s", (0.0, 1.0), exclusive_low=True, doc="control period (a whole number of nanoseconds)"),
     ParamSpec("steps", "int", 10, "", (1, 1_000_000), doc="stop after this many impacts (steps)"),
@@ -47,13 +48,15 @@ PARAMETERS = (
 )
 
 
-def orbit_start(gait_file: str, stance_name: str) -> np.ndarray:
-    """The gait's state at the start of a right (x*) or left (mirror of x*) stance phase."""
+def orbit_start(gait_file: str, stance_name: str, subject=None) -> np.ndarray:
+    """The gait's state at the start of a right (x*) or left stance phase (the mirror of x* for a
+    symmetric gait); refuses a gait designed for another subject than ``subject`` (default: today's)."""
     from biped_core.gait import Gait
-    from biped_core.layout import mirror_x
+    from biped_core.subject import DEFAULT_SUBJECT, check_subject_match
 
-    x = Gait.load(gait_file or None).x_star
-    return x if stance_name != "left" else mirror_x(x)
+    gait = Gait.load(gait_file or None)
+    check_subject_match(gait.subject, subject or DEFAULT_SUBJECT, what="the simulator's subject_file")
+    return gait.start_state(Stance.LEFT if stance_name == "left" else Stance.RIGHT)
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,7 @@ class SimSettings:
     marker_every: int
     trace_length: int
     best_effort_commands: bool
+    subject: object = None  # biped_core.subject.Subject of the simulated body
 
     @property
     def x_start(self) -> np.ndarray:
@@ -110,7 +114,14 @@ class SimSettings:
             raise ParameterError(str(err)) from None
         if p["best_effort_commands"] and p["mode"] == "lockstep":
             raise ParameterError("best_effort_commands needs mode realtime: lockstep waits for every command, a lost one would stall the run")
-        x0 = np.asarray(p["initial_state"], dtype=float) if p["initial_state"] else orbit_start(p["gait_file"], p["initial_stance"])
+        from biped_core.subject import subject_or_default
+
+        try:
+            subject = subject_or_default(p["subject_file"] or None)
+            x0 = (np.asarray(p["initial_state"], dtype=float) if p["initial_state"]
+                  else orbit_start(p["gait_file"], p["initial_stance"], subject))
+        except (ValueError, FileNotFoundError) as err:  # SubjectError, GaitFileError, SubjectMismatchError
+            raise ParameterError(f"subject_file/gait_file: {err}") from None
         subs: dict[str, set[str]] = {}
         for entry in p["wait_for_subscribers"]:
             who, sep, what = entry.partition(":")
@@ -128,5 +139,5 @@ class SimSettings:
             wait_for_nodes=tuple(n for n in p["wait_for_nodes"] if n), wait_for_subscribers=subs,
             noise=ImuNoise(p["imu.orientation_std"], p["imu.gyro_std"], p["imu.gyro_bias"], p["imu.accel_std"], p["imu.seed"]),
             summary_file=p["summary_file"], marker_every=max(1, round(1.0 / (rate * dt))) if rate > 0 else 0,
-            trace_length=p["markers_trace_length"], best_effort_commands=p["best_effort_commands"],
+            trace_length=p["markers_trace_length"], best_effort_commands=p["best_effort_commands"], subject=subject,
         )  # fmt: skip
