@@ -107,8 +107,8 @@ def wait_for_graph(
 
     Complete: every node of ``required_subscriptions`` / ``required_publications`` has its endpoints,
     and every node of ``listeners`` (e.g. a recorder) subscribes to every topic of ``listened_topics``.
-    Matched: each of our ``publishers`` (``{topic: publisher}``) matches every subscribing node, and each
-    of our ``subscriptions`` has a publisher.
+    Matched: each of our ``publishers`` (``{topic: publisher}``) matches every subscription endpoint the
+    graph shows, and each of our ``subscriptions`` has a publisher.
 
     Raises
     ------
@@ -131,8 +131,8 @@ def wait_for_graph(
                 out[n] = [f"subscription to {t}" for t in sorted(lacking)]
         return out
 
-    def matched():
-        if any(pub.get_subscription_count() < len(subscribers_of(node, name)) for name, pub in publishers.items()):
+    def matched():  # by endpoints, not nodes: a pinned input is two readers of the node (biped_ros.pinned)
+        if any(pub.get_subscription_count() < len(node.get_subscriptions_info_by_topic(name)) for name, pub in publishers.items()):
             return False
         return all(s.get_publisher_count() >= 1 for s in subscriptions)
 
@@ -144,3 +144,21 @@ def wait_for_graph(
         missing.update(listeners_missing())
         detail = describe_missing(missing, node_names(node)) or "endpoints discovered but not matched"
         raise StartupTimeout(f"startup timeout after {timeout:g} s on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}: {detail}")
+
+
+def flush_writers(publishers: Iterable[object], timeout: float) -> bool:
+    """Wait until every matched reader acknowledged every sample of ``publishers`` (at most ``timeout``
+    wall s in all); True when all did.
+
+    Before a node exits: samples a slow reader (a recorder under load) has not taken yet are lost with
+    the writer. Fast DDS readers acknowledge on the writer's heartbeat, so this can take up to a
+    heartbeat period; the simulator calls it only when it has listeners that must hear every message.
+    """
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout
+    ok = True
+    for pub in publishers:
+        left = max(0.0, deadline - time.monotonic())
+        ok = getattr(pub, "publisher", pub).wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+    return ok

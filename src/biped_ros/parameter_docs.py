@@ -43,6 +43,10 @@ def main(argv=None) -> int:
     tables = node_tables()
     if args.node is not None and args.node not in tables:
         ap.error(f"unknown node {args.node!r}; the nodes with parameter tables: {', '.join(tables)}")
+    if args.node is None:
+        print("# Node parameters\n\nGenerated from the nodes' spec tables by `python -m biped_ros.parameter_docs "
+              "> docs/parameters.md`; do not edit by hand. Set them with `--ros-args -p NAME:=VALUE` or a "
+              "`--params-file`; `ros2 param describe` shows the same ranges.\n")
     for node, text in tables.items():
         if args.node in (None, node):
             print(f"## {node}\n\n{text}\n")

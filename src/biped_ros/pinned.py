@@ -131,6 +131,12 @@ class PinnedSubscription:
         events = SubscriptionEventCallbacks(matched=(lambda _info: on_graph())) if on_graph else None
         self.wakeup = node.create_subscription(cls, topic.name, self._on_wakeup, profile, raw=True, event_callbacks=events)
 
+    def get_publisher_count(self) -> int:
+        """Publishers matched by both readers (a sample reaches the data reader only once it matched)."""
+        with self._data:
+            data = self._data.get_publisher_count()
+        return min(data, self.wakeup.get_publisher_count())
+
     @property
     def owed(self) -> int:
         """Wake-ups whose sample the data reader did not hand on yet (0: nothing pending)."""
@@ -189,7 +195,7 @@ class PinnedInputs:
                  clock: Callable[[], float] = time.monotonic):  # fmt: skip
         from biped_core.pinning import PublisherPins
 
-        from .cdr import decoder
+        from biped_bag.cdr import decoder
         from .diagnostics import DiagnosticsReporter
 
         self._node = node

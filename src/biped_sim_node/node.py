@@ -7,11 +7,11 @@ torques over one period (:class:`biped_core.loop.Plant`). When a tick runs, and 
 to the offline loop; ``realtime``: the start handshake, then paced ticks on the newest commands). Each
 command topic accepts its controller's publisher only (:class:`biped_ros.pinned.PinnedInputs`).
 
-Before tick 0 it waits (``startup_timeout``) until both controllers subscribe and publish, the nodes of
-``wait_for_nodes`` (e.g. a recorder) subscribe to every topic of ``topics.GRAPH_PUBLISHED``, the
-``NODE:TOPIC`` entries of ``wait_for_subscribers`` are subscribed, and all of these are matched. It
-publishes ``/biped/markers`` every ``markers_rate`` of sim time, stops after ``steps`` impacts or a
-fall, spins :data:`LINGER` s more, prints a summary and writes it as JSON to ``summary_file``.
+Before tick 0 it waits (``startup_timeout``) until the controllers, the ``wait_for_nodes`` listeners (a
+recorder: every topic of ``topics.GRAPH_PUBLISHED``) and ``wait_for_subscribers`` are there and matched.
+It publishes ``/biped/markers`` every ``markers_rate`` of sim time, stops after ``steps`` impacts or a
+fall, spins :data:`LINGER` s more (and lets the listeners acknowledge the tail), prints a summary and
+writes it as JSON to ``summary_file``.
 
 Parameters (:data:`biped_sim_node.settings.PARAMETERS`, all read-only):
 
@@ -52,11 +52,9 @@ from .settings import PARAMETERS, SimSettings
 __doc__ = __doc__.format(parameters=docstring_lines(PARAMETERS))
 
 EXIT_TIMEOUT = 3
-#: Wall seconds to keep spinning after the graph is complete, before tick 0 (lets the readers of
-#: the controllers finish matching the simulator's writers; discovery is not atomic).
-SETTLE_TIME = 0.2
-#: Wall seconds the node keeps spinning after the last tick, before it reports and exits.
-LINGER = 0.1
+#: Wall s: spinning after the graph is complete, before tick 0 (discovery is not atomic: lets the
+#: controllers' readers finish matching); after the last tick; at most waiting for the listeners' acks.
+SETTLE_TIME, LINGER, FLUSH_TIMEOUT = 0.2, 0.1, 3.0
 _SUBSYSTEM_OF = {T.COMMAND_TOPIC[sub.name].name: sub for sub in SUBSYSTEMS}
 _SENSORS = (T.HUMAN_JOINT_STATES, T.GAIT_PHASE, T.PROSTHESIS_JOINT_STATES, T.IMU_LEFT_THIGH, T.IMU_RIGHT_THIGH)
 
@@ -181,7 +179,7 @@ class BipedSimNode(Node):
                 raise KeyboardInterrupt
 
         subs, pubs = self.settings.required_endpoints()
-        graph.wait_for_graph(self, self._pubs, self._command_subs, subs, pubs, self.settings.wait_for_nodes,
+        graph.wait_for_graph(self, self._pubs, self.inputs.subs, subs, pubs, self.settings.wait_for_nodes,
                              (t.name for t in T.GRAPH_PUBLISHED), spin_once, self.settings.startup_timeout)  # fmt: skip
         graph.wait_until(lambda: False, spin_once, SETTLE_TIME)
         self.inputs.pin()  # each command topic accepts its controller's publisher only (biped_core.pinning)
@@ -193,9 +191,9 @@ class BipedSimNode(Node):
             self._pubs[T.BIPED_STATE.name].publish(state_to_msg(self.state.x, self.state.stance, stamp_ns=ns))
             if self.marker_every:
                 self._publish_markers(ns)
-            # let the last messages go out (and stragglers come in) before the summary and the exit;
-            # wait_for_all_acked is no use here: Fast DDS readers acknowledge on the writer's heartbeat
-            graph.wait_until(lambda: False, spin_once, LINGER)
+            graph.wait_until(lambda: False, spin_once, LINGER)  # the last messages out, stragglers in
+            if self.settings.wait_for_nodes:  # listeners (a recorder) must get the tail too
+                graph.flush_writers(self._pubs.values(), FLUSH_TIMEOUT)
         except KeyboardInterrupt:
             if not self.scheduler.status:
                 self.scheduler.status, self.reason = INTERRUPTED, "interrupted (SIGINT/SIGTERM)"

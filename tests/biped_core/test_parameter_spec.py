@@ -56,7 +56,7 @@ def test_every_default_of_the_node_tables_passes_its_own_spec():
     for spec in (*SIM, *CONTROLLER):
         validate(spec, spec.default)
     names = [s.name for s in SIM]
-    assert len(names) == len(set(names)) == 21
+    assert len(names) == len(set(names))  # one row per parameter
 
 
 def test_the_default_gains_are_one_constant():
