@@ -91,9 +91,12 @@ def test_ground_column_matches_the_nonlinear_map(model, gait, SD):
 def test_every_channel_matches_the_nonlinear_map(model, gait, SD):
     """All channels (2 two-step runs at rtol 1e-13 each; several minutes)."""
     fd = fd_disturbance_columns(model, gait, XI)
+    errs = {}
     for c in range(N_CHANNELS):
-        err = np.abs(SD.E[:, c] - fd[:, c]).max() / np.abs(fd[:, c]).max()
-        assert err < E_FD_RTOL, (CHANNEL_NAMES[c], err)
+        errs[CHANNEL_NAMES[c]] = np.abs(SD.E[:, c] - fd[:, c]).max() / np.abs(fd[:, c]).max()
+        print(f"\n{CHANNEL_NAMES[c]:28s} max|E - E_fd| / max|E_fd| = {errs[CHANNEL_NAMES[c]]:.2e}", end="")
+    bad = {k: e for k, e in errs.items() if not e < E_FD_RTOL}
+    assert not bad, bad
 
 
 def test_dE_matches_central_differences_in_xi(dlin, SD):
