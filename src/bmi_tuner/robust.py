@@ -610,7 +610,7 @@ def robust_tune(
             cand = xi + t * dxi
             try:
                 Mc = _check_model(evaluate(cand.copy(), False), f"xi at iteration {it}", n, m)
-            except (FloatingPointError, ArithmeticError) as exc:  # pragma: no cover - model-specific
+            except (FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:  # pragma: no cover - model-specific
                 why = f"evaluate failed: {exc}"
                 continue
             if not (np.all(np.isfinite(Mc.A)) and np.all(np.isfinite(Mc.E))):
