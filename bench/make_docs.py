@@ -50,6 +50,10 @@ SOURCES = {
                          "python bench/robustness.py && python bench/robustness.py --set sweep "
                          "--json ros2_ws/out/robustness_sweep.json && python bench/plot_robustness.py"),
     "handover": Source("docs/handover.json", "python bench/handover.py --json docs/handover.json"),
+    "robust": Source("ros2_ws/config/robust_report.json", "bmi-tune --robust --json ros2_ws/config/robust_report.json"),
+    "tuned_d3": Source("ros2_ws/config/tuned_d3.json",
+                       "bmi-tune --output-degree 3 --no-refine --no-proof --no-basin --json ros2_ws/config/tuned_d3.json "
+                       "--out ros2_ws/config/tuned_d3.yaml"),
     "gait_check": Source("docs/data/gait_check.json", "python bench/snapshot.py gait_check -- biped-gait check --json"),
     "poincare_check": Source("docs/data/poincare_check.json",
                              "python bench/snapshot.py poincare_check -- biped-poincare --check --json"),
@@ -97,6 +101,8 @@ def stamp(doc) -> str:
     host = meta.get("host") if isinstance(meta, dict) else None
     cpus = meta.get("cpus") if isinstance(meta, dict) else None
     c = commit[:7] if commit else "commit not recorded"
+    if commit and isinstance(meta, dict) and meta.get("git_dirty"):
+        c += " with uncommitted changes"
     m = f"{host}, {cpus} cores" if host and cpus else (host or "machine not recorded")
     return f"{c} on {m}"
 

@@ -11,31 +11,16 @@ command's exit status is passed on; nothing is written when it fails or prints n
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
-import os
-import platform
 import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from biped_core.provenance import run_meta
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return out.stdout.strip() or None
-
-
-def machine_meta() -> dict:
-    """The stamp every results file carries: commit, host name, cores, date (UTC)."""
-    return {"git_commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
-            "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
 
 
 def main(argv=None) -> int:
@@ -57,7 +42,7 @@ def main(argv=None) -> int:
         return 2
     out = REPO / "docs" / "data" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"meta": {"command": shlex.join(cmd), "wall_s": round(wall, 3), **machine_meta()}, "result": result}
+    doc = {"meta": run_meta(command=shlex.join(cmd), wall_s=round(wall, 3)), "result": result}
     out.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"bench/snapshot.py: wrote {out.relative_to(REPO)} ({wall:.1f} s)")
     return 0

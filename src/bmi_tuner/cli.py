@@ -110,7 +110,10 @@ def main(argv=None) -> int:
     print(f"BMI ({args.method}): {res.status}: {res.message}")
     print(f"rho {tuning.rho_initial:.4f} -> {tuning.rho_final:.4f} in {res.iterations} iterations, "
           f"{tuning.wall_s:.1f} s (A and dA: {tuning.jacobian_s:.1f} s)")
+    from biped_core.provenance import run_meta
+
     report = {
+        "meta": run_meta(command=" ".join(["bmi-tune", *(sys.argv[1:] if argv is None else argv)])),
         "n_states": 18,
         "jacobian_shape": [17, 17],
         "jacobian_full_shape": [18, 18],
