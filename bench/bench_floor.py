@@ -8,7 +8,10 @@ Prints the wall seconds per simulated second at 1 kHz of this empty round trip (
 on this machine can do with this transport and executor), and the same with the simulator's compute per
 tick replaced by a busy wait of ``--sim-work-us`` (to see how the simulator's own work adds to it).
 
-Usage: ``python bench/bench_floor.py [--runs 3] [--ticks 2000] [--sim-work-us 0 300]`` (after
+``--pinned`` alternates each variant with the nodes' pinned inputs (:mod:`biped_ros.pinned`: a data and
+a wake-up reader per input topic, the GID checked per message), to show what pinning costs the transport.
+
+Usage: ``python bench/bench_floor.py [--runs 3] [--ticks 2000] [--sim-work-us 0 300] [--pinned]`` (after
 ``source ros2_ws/bootstrap.sh``). The load average is printed first.
 """
 
@@ -66,7 +69,7 @@ def _set(header, ns):
     header.stamp.sec, header.stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
-def run_sim(ticks: int, work_us: float, out: str) -> None:
+def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False) -> None:
     import rclpy
 
     from biped_ros import topics as T
@@ -83,7 +86,20 @@ def run_sim(ticks: int, work_us: float, out: str) -> None:
 
         return cb
 
-    subs = [T.create_subscription(node, t, on_command(t.name)) for t in T.COMMAND_TOPIC.values()]
+    if pinned:  # the simulator's pinned command inputs (biped_ros.pinned): two readers per topic, GID checked
+        from biped_ros.pinned import PinnedInputs
+
+        inputs = PinnedInputs(node, list(T.COMMAND_TOPIC.values()), lambda name, msg: on_command(name)(msg), allow_sole=False,
+                              expected={t.name: t.publisher for t in T.COMMAND_TOPIC.values()})  # fmt: skip
+        subs = inputs.subs
+
+        def poll():  # what the simulator node's loop does: samples a wake-up missed
+            return 5e-4 if inputs.poll() else 0.05
+    else:
+        subs = [T.create_subscription(node, t, on_command(t.name)) for t in T.COMMAND_TOPIC.values()]
+
+        def poll():
+            return 0.05
     ex = make_executor()
     ex.add_node(node)
     sensor = {t.name for n in T.CONTROLLER_NODES for t in T.sensor_topics(n)}
@@ -122,7 +138,7 @@ def run_sim(ticks: int, work_us: float, out: str) -> None:
         ns = k * PERIOD_NS
         t_wait = time.monotonic() + 5.0
         while not all(answers.get(t.name) == ns for t in T.COMMAND_TOPIC.values()):
-            ex.spin_once(timeout_sec=0.05)
+            ex.spin_once(timeout_sec=poll())
             if time.monotonic() > t_wait:
                 raise SystemExit(f"floor sim: no answers to tick {k}")
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -132,7 +148,7 @@ def run_sim(ticks: int, work_us: float, out: str) -> None:
     rclpy.try_shutdown()
 
 
-def run_controller(name: str) -> None:
+def run_controller(name: str, pinned: bool = False) -> None:
     import signal
 
     import rclpy
@@ -156,7 +172,18 @@ def run_controller(name: str) -> None:
         _set(cmd.header, ns)
         pub.publish(cmd)
 
-    _sync = StampSync(node, T.sensor_topics(name), on_tick)  # noqa: F841 - keeps the subscriptions
+    if pinned:  # the controllers' pinned sensor inputs feeding the same stamp sync
+        from biped_core.controller_shell import StampCollector
+        from biped_ros.pinned import PinnedInputs
+        from biped_ros.stamps import ns_from_stamp
+
+        topics = T.sensor_topics(name)
+        sync = StampCollector([t.name for t in topics], on_tick)
+        inputs = PinnedInputs(node, topics, lambda topic, msg: sync.add(topic, ns_from_stamp(msg.header.stamp), msg),
+                              expected={t.name: t.publisher for t in topics}, allow_sole=True)  # fmt: skip
+        node.create_timer(0.01, inputs.poll)  # what the controller node's watchdog does: samples a wake-up missed
+    else:
+        _sync = StampSync(node, T.sensor_topics(name), on_tick)  # noqa: F841 - keeps the subscriptions
     ex = make_executor()
     ex.add_node(node)
     while rclpy.ok() and not stop:
@@ -165,20 +192,25 @@ def run_controller(name: str) -> None:
     rclpy.try_shutdown()
 
 
-def one_run(ticks: int, work_us: float, tmp: str) -> dict:
+def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False) -> dict:
     from biped_ros.launcher import ProcessGroup
     from biped_ros.topics import CONTROLLER_NODES
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(10, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     out = os.path.join(tmp, "floor.json")
+    if os.path.exists(out):
+        os.remove(out)  # never read the result of an earlier run
     me = os.path.abspath(__file__)
     with ProcessGroup(env, grace=3.0) as group:
         for name in CONTROLLER_NODES:
-            group.start(name, [sys.executable, me, "--role", name], log_path=os.path.join(tmp, f"{name}.log"))
-        sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out],
-                          log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
+            group.start(name, [sys.executable, me, "--role", name, *(["--pinned"] if pinned else [])], log_path=os.path.join(tmp, f"{name}.log"))
+        sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out,
+                                  *(["--pinned"] if pinned else [])], log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
         sim.process.wait(timeout=600)
         group.stop_all()
+    if not os.path.exists(out):
+        logs = "".join(open(os.path.join(tmp, f)).read()[-1500:] for f in sorted(os.listdir(tmp)) if f.endswith(".log"))
+        raise SystemExit(f"floor run failed (no result):\n{logs}")
     with open(out) as fh:
         return json.load(fh)
 
@@ -188,29 +220,31 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--sim-work-us", type=float, nargs="+", default=[0.0], help="busy wait per tick in the simulator, us (0)")
+    ap.add_argument("--pinned", action="store_true", help="also runs with the nodes' pinned inputs (biped_ros.pinned), alternating")
     ap.add_argument("--role", default="", help=argparse.SUPPRESS)
     ap.add_argument("--work-us", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.role == "sim":
-        run_sim(args.ticks, args.work_us, args.out)
+        run_sim(args.ticks, args.work_us, args.out, args.pinned)
         return
     if args.role:
-        run_controller(args.role)
+        run_controller(args.role, args.pinned)
         return
     print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
-    results = {w: [] for w in args.sim_work_us}
+    variants = [(w, p) for w in args.sim_work_us for p in ((False, True) if args.pinned else (False,))]
+    results = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
         for r in range(args.runs):
-            for w in args.sim_work_us:  # alternate, so that the machine's load hits every variant alike
-                res = one_run(args.ticks, w, tmp)
+            for w, pin in variants:  # alternate, so that the machine's load hits every variant alike
+                res = one_run(args.ticks, w, tmp, pin)
                 wps = res["wall_s"] / (res["ticks"] * PERIOD_NS * 1e-9)
-                results[w].append(wps)
-                print(f"run {r + 1}, simulator busy wait {w:g} us per tick: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
+                results[(w, pin)].append(wps)
+                print(f"run {r + 1}, simulator busy wait {w:g} us per tick{', pinned inputs' if pin else ''}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
                       f"{wps:.2f} wall s per sim s ({res['wall_s'] / res['ticks'] * 1e3:.3f} ms per tick; "
                       f"simulator process CPU {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f} ms per tick)")  # fmt: skip
-    for w, rows in results.items():
-        print(f"empty lockstep round trip, simulator busy wait {w:g} us: median {np.median(rows):.2f} wall s per sim s "
+    for (w, pin), rows in results.items():
+        print(f"empty lockstep round trip, simulator busy wait {w:g} us{', pinned inputs' if pin else ''}: median {np.median(rows):.2f} wall s per sim s "
               f"(min {min(rows):.2f}, max {max(rows):.2f}, {len(rows)} runs)")  # fmt: skip
 
 
