@@ -62,7 +62,7 @@ from scipy.interpolate import make_interp_spline
 
 from .dynamics import pin_velocity
 from .errors import ParameterError
-from .gains import N_XI
+from .gains import DEFAULT_K0, DEFAULT_K1, N_XI
 from .gait_design import solve_step
 from .impact import guard_gradient
 from .layout import ACTUATED_NAMES, IMU_ANGLE_NAMES, NQ, NU, NX, N_PSI, PROSTHESIS, Stance, mirror_u, mirror_x
@@ -332,7 +332,7 @@ class StrideDisturbances:
     wall_s: float
 
 
-def stride_disturbances(dlin: DisturbanceLinearization, xi: np.ndarray, *, k0=900.0, k1=60.0, sensitivity: bool = False) -> StrideDisturbances:
+def stride_disturbances(dlin: DisturbanceLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, sensitivity: bool = False) -> StrideDisturbances:
     """A(xi) and E(xi) (and dA/dxi, dE/dxi) of the stride map at the nominal fixed point.
 
     Parameters
@@ -421,7 +421,7 @@ class DisturbedController:
         return u + self.torque
 
 
-def disturbed_map(model: BipedModel, gait, xi: np.ndarray, d: np.ndarray, *, k0=900.0, k1=60.0, rtol: float = 1e-13,
+def disturbed_map(model: BipedModel, gait, xi: np.ndarray, d: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, rtol: float = 1e-13,
                   x0: np.ndarray | None = None) -> np.ndarray:
     """P(x0, d): two steps of the full nonlinear hybrid model from the section under disturbance d.
 
@@ -448,7 +448,7 @@ def disturbed_map(model: BipedModel, gait, xi: np.ndarray, d: np.ndarray, *, k0=
 FD_STEPS = np.array([1e-6, 1e-6, 1e-5, 1e-5] + [1e-6] * N_PSI + [1e-4] * NU)
 
 
-def fd_disturbance_columns(model: BipedModel, gait, xi: np.ndarray, channels=None, *, k0=900.0, k1=60.0) -> np.ndarray:
+def fd_disturbance_columns(model: BipedModel, gait, xi: np.ndarray, channels=None, *, k0=DEFAULT_K0, k1=DEFAULT_K1) -> np.ndarray:
     """Central differences (18, len(channels)) of the nonlinear map in d at (x*, 0) (2 runs per channel)."""
     channels = range(N_CHANNELS) if channels is None else channels
     cols = []

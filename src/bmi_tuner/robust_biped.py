@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from biped_core.disturbances import CHANNEL_NAMES, CHANNELS, DisturbanceLinearization, stride_disturbances
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1
 
 from .biped import BipedJacobian
 from .errors import BMIOptionError
@@ -85,8 +86,8 @@ class BipedRobustSystem:
     """evaluate(xi, sensitivity) -> RobustModel of the biped (balanced section coordinates, scaled d)."""
 
     dlin: DisturbanceLinearization
-    k0: float = 900.0
-    k1: float = 60.0
+    k0: float = DEFAULT_K0
+    k1: float = DEFAULT_K1
     weights: np.ndarray = field(default_factory=lambda: np.ones(len(CHANNELS)))
     skip_first_stride: bool = True
     evaluations: int = 0
@@ -172,7 +173,7 @@ class BipedRobustTuning:
     decoupling_final: dict = field(default_factory=dict)
 
 
-def robust_tune_biped(dlin: DisturbanceLinearization, xi0, *, k0=900.0, k1=60.0, weights: dict | None = None,
+def robust_tune_biped(dlin: DisturbanceLinearization, xi0, *, k0=DEFAULT_K0, k1=DEFAULT_K1, weights: dict | None = None,
                       skip_first_stride: bool = True, max_decoupling_condition: float = MAX_DECOUPLING_CONDITION, rho_max: float = 0.5, max_iter: int = 20, trust_radius: float = 0.05, ftol: float = 1e-3,
                       time_limit: float | None = None, progress=None, verbose=False) -> BipedRobustTuning:
     """Minimize the biped's H-infinity bound from d (scaled, weighted) to the section state, rho <= rho_max."""
