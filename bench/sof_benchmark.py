@@ -3,6 +3,7 @@
     nice -n 10 python bench/sof_benchmark.py --json bench/results/sof_benchmark.json > /tmp/sof.log
     python bench/sof_benchmark.py --only AC1,HE1 --methods tune,paper     # a few problems, other columns
     python bench/sof_benchmark.py --render bench/results/sof_benchmark.json --markdown docs/results/sof_benchmark.md
+    python bench/sof_benchmark.py --scalar-scan        # single-gain plants: smallest abscissa over a gain grid
 
 The problems are the open-loop unstable (spectral abscissa >= 0) plants with n <= 20 of COMPleib
 (F. Leibfritz, 2004) stored in ``bench/data/sof/*.json``, each file naming the library, the original
@@ -129,7 +130,20 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--markdown", default=None, help="write the table as a markdown page here")
     ap.add_argument("--render", default=None, help="do not run: render --markdown from this results JSON")
+    ap.add_argument("--scalar-scan", action="store_true",
+                    help="do not run: for plants with one gain (m = p = 1), the smallest abscissa over k in +-[1e-4, 1e6]")
     args = ap.parse_args(argv)
+    if args.scalar_scan:
+        grid = np.logspace(-4, 6, 20001)
+        for prob in load_problems([x for x in args.only.split(",") if x] or None):
+            if prob["m"] * prob["p"] != 1:
+                continue
+            b = feedback_basis(prob["B"], prob["C"])[0]
+            ks = np.concatenate([-grid[::-1], [0.0], grid])
+            al = np.array([abscissa(prob["A"] + k * b) for k in ks])
+            i = int(np.argmin(al))
+            print(f"{prob['name']}: smallest spectral abscissa over {ks.size} gains k in +-[1e-4, 1e6]: {al[i]:+.4g} at k = {ks[i]:.4g}")
+        return 0
     if args.render:
         doc = json.loads(Path(args.render).read_text())
         page = markdown(doc, args.render)

@@ -205,7 +205,8 @@ class BMISolver:
         combination of positive definite matrices), then the extrapolation of an accepted full step
         while the exact objective keeps falling (the model is often pessimistic along a good
         direction), then the cut of a phase-1 step that crosses the floor."""
-        floor_ok = -math.inf if s.phase == 1 else s.floor
+        # phase 1 may trade mu for a shorter step, but never gives up a certificate (mu > 0) it has
+        floor_ok = (0.0 if s.mu > 0 else -math.inf) if s.phase == 1 else s.floor
         acc = None
         for t in _LINE_SEARCH:
             tr = self._evaluate(s, sol, t)

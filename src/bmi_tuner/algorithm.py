@@ -624,11 +624,13 @@ class _Outer:
                             radius=self.radius, restarts=o["restarts"], max_evals=_PHASE0_MAX_EVALS,
                             deadline=deadline, seed=o["seed"] + len(self.history))
 
-    def line_search(self, dxi, it):
+    def line_search(self, dxi, it, rho_pred=-math.inf):
         """Outer acceptance on the TRUE Jacobian: the first of dxi, dxi/2, dxi/4 that lowers rho(A(xi)).
 
         Returns ``(t, F_new, rho_new)``; ``t = 0`` if none did (F_new None if an evaluation was not
-        finite). Updates the outer radius.
+        finite). Updates the outer radius; a rejection shrinks it only if the linearization predicted a
+        decrease (``rho_pred``, the radius of A_hat at the step, below rho): otherwise the model did not
+        fail and its region of validity is unknown.
         """
         norm = float(np.linalg.norm(dxi))
         for t in (1.0,) + _OUTER_BACKTRACK:
@@ -643,8 +645,9 @@ class _Outer:
                 elif math.isfinite(self.radius):
                     self.radius = max(self.radius, 2.0 * norm)
                 return t, F_new, rho_new
-        self.radius = _OUTER_REJECT_SHRINK * norm
-        self.step_scale = None if self.step_scale is None else min(self.step_scale, self.radius)
+        if rho_pred < self.rho:
+            self.radius = _OUTER_REJECT_SHRINK * norm
+            self.step_scale = None if self.step_scale is None else min(self.step_scale, self.radius)
         return 0.0, None, self.rho
 
 
@@ -671,7 +674,7 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
         rho_start = run.rho
         if p0 is not None and p0.rho < target:
             # Phase 0 reached the target on the linearization: if the true Jacobian agrees, no BMI is needed.
-            t, F_new, rho_new = run.line_search(d0, it)
+            t, F_new, rho_new = run.line_search(d0, it, p0.rho)
             if F_new is not None and rho_new < target:
                 Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
                 mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
@@ -693,7 +696,7 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
                 run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, 0.0, 0.0, 0, 0, time.perf_counter() - t_bmi, 0.0,
                                         "", st.INFEASIBLE, p0.rho, p0.starts, 0.0))
                 return run.finish(st.INFEASIBLE, _infeasible_message(run, S, it, p0, modes=modes))
-            t, F_new, rho_new = run.line_search(d0, it)
+            t, F_new, rho_new = run.line_search(d0, it, p0.rho)
             nd = t * float(np.linalg.norm(d0))
             if t > 0 and F_new is None:
                 run.add(IterationRecord(it, rho_start, math.nan, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
@@ -750,7 +753,12 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             if res.status == st.TIME_LIMIT:
                 return run.finish(st.TIME_LIMIT, f"time limit reached in phase 1 of outer iteration {it} (best mu {res.mu:.3g} <= 0); xi is the last accepted iterate")
             return run.finish(st.INFEASIBLE, _infeasible_message(run, S, it, p0, res=res))
-        t, F_new, rho_new = run.line_search(res.dxi, it)
+        if p0 is not None and rho_hat >= 1.0 > p0.rho:
+            # The BMI ended at a worse point of the linearization than phase 0's Schur point (it traded
+            # rho for a shorter step): take phase 0's step.
+            res.dxi, res.status = d0, st.PHASE0_STEP
+            rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
+        t, F_new, rho_new = run.line_search(res.dxi, it, rho_hat)
         if t > 0 and F_new is None:
             run.add(record(math.nan, t))
             return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values")

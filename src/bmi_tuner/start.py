@@ -28,9 +28,10 @@ own: the first step is the one that would reach the goal by linear extrapolation
 ``-(f - goal) g / ||g||^2``, and BFGS's first update rescales the inverse Hessian by ``s^T y / y^T y``.
 
 The search stops at the first point below ``goal`` (the tuner passes its target), at a stationary
-point, or on its budget. If it ends with ``rho >= goal`` it restarts from deterministic perturbations of
-the best point (seeded generator; perturbation lengths grow geometrically from the natural step
-scale ``max(rho, 1) / ||[vec A_k]||_2`` or ``||d_best||``, whichever is larger). Every evaluation is
+point, or on its budget (split evenly between the runs). If it ends with ``rho >= goal`` it restarts,
+alternately from a perturbation of the best point and from a fresh point around ``d = 0`` (seeded
+generator, so runs are deterministic; perturbation lengths 0.03 ... 10 times the natural step scale
+``max(rho, 1) / ||[vec A_k]||_2``, or ``||d_best||`` if larger for the local ones). Every evaluation is
 an eigendecomposition of an n x n matrix: no SDP, no call of the user's callables.
 
 A step is confined to ``||d|| <= radius`` (the outer trust region of :mod:`bmi_tuner.algorithm`,
@@ -252,17 +253,24 @@ def lower_radius(factors, sens, *, goal: float, radius: float = math.inf, restar
     rng = np.random.default_rng(seed)
     scale0 = natural_scale(fn, f0)
     x, f, g = d0, f0, g0
+    per_run = max(1, max_evals // (restarts + 1))
     while True:
         starts += 1
-        d, fd = _bfgs(fn, x, f, g, goal, radius, max_evals, deadline)
+        d, fd = _bfgs(fn, x, f, g, goal, radius, min(max_evals, fn.evaluations + per_run), deadline)
         if fd < best_f:
             best_d, best_f = d, fd
         if best_f < goal or starts > restarts or fn.evaluations >= max_evals:
             break
         if deadline is not None and time.perf_counter() > deadline:
             break
-        length = _RESTART_SCALES[(starts - 1) % len(_RESTART_SCALES)] * max(scale0, float(np.linalg.norm(best_d)))
+        # alternate: a perturbation of the best point (local), then a fresh start around d = 0 (global)
+        k = (starts - 1) // 2
         z = rng.standard_normal(p)
-        x = _clip(best_d + length * z / np.linalg.norm(z), radius)
+        z /= np.linalg.norm(z)
+        if starts % 2 == 1:
+            centre, length = best_d, _RESTART_SCALES[k % len(_RESTART_SCALES)] * max(scale0, float(np.linalg.norm(best_d)))
+        else:
+            centre, length = np.zeros(p), _RESTART_SCALES[k % len(_RESTART_SCALES)] * scale0
+        x = _clip(centre + length * z, radius)
         f, g = fn(x)
     return Phase0Result(best_d, float(best_f), float(f0), fn.evaluations, starts, time.perf_counter() - t0, bool(best_f < goal))
