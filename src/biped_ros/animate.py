@@ -18,9 +18,11 @@ import argparse
 import sys
 from typing import Sequence
 
+from biped_core.cli_text import plain
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="biped-animate", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="biped-animate", description=plain(__doc__.split("\n\n")[0]))
     p.add_argument("bag", nargs="?", help="bag directory (its /biped/state is animated)")
     p.add_argument("--npz", metavar="FILE", help="animate a trajectory file of biped_core.visual.save_trajectory instead")
     p.add_argument("--out", required=True, metavar="FILE", help="output .gif (or .mp4 with ffmpeg)")
@@ -48,7 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.npz is not None:
             traj = load_trajectory(args.npz)
         else:
-            from .run_reader import read_run
+            from biped_bag.run_reader import read_run
 
             traj = read_run(args.bag, parameters=False).trajectory(model)
         info = animate(

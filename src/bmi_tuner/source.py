@@ -4,7 +4,7 @@
 ``ros2_ws/config/tuned.yaml``); :func:`tune_now` runs the paper's iterative BMI
 (:func:`bmi_tuner.biped.tune_biped`) from xi0 and, optionally, the transient refinement
 (:func:`bmi_tuner.biped.refine_biped`, an extension beyond the paper), as ``bmi-tune`` does. Both return
-a :class:`TunedGains`; the node (:mod:`bmi_tuner.node`) only pushes it.
+a :class:`TunedGains`; the node (:mod:`bmi_tuner_node.node`) only pushes it.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from biped_core.gains import LocalGains
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1, LocalGains
 
 REPO = Path(__file__).resolve().parents[2]
 #: The cached result of ``bmi-tune`` (paper BMI + transient refinement).
@@ -75,8 +75,9 @@ def load_cached(path: str | Path | None = None) -> TunedGains:
 def tune_now(
     gait_file: str | Path | None = None,
     *,
-    k0: float = 900.0,
-    k1: float = 60.0,
+    subject_file: str | Path | None = None,
+    k0: float = DEFAULT_K0,
+    k1: float = DEFAULT_K1,
     max_iter: int = 10,
     target: float = 0.5,
     refine: bool = True,
@@ -94,6 +95,8 @@ def tune_now(
         If the BMI stops without reaching ``target``.
     biped_core.errors.GaitFileError
         If the gait file does not load.
+    biped_core.subject.SubjectMismatchError
+        If the gait was designed for another subject than ``subject_file`` (default: today's subject).
     """
     from biped_core.gait import Gait
     from biped_core.gains import gains_from_xi
@@ -105,8 +108,12 @@ def tune_now(
 
     t0 = time.perf_counter()
     say = progress or (lambda _line: None)
+    from biped_core.subject import check_subject_match, subject_or_default
+
     gait = Gait.load(gait_file or None)
-    lin = linearize_orbit(build_model(), gait)
+    subject = subject_or_default(subject_file or None)
+    check_subject_match(gait.subject, subject, what="the tuner's subject_file")
+    lin = linearize_orbit(build_model(subject), gait)
     say(f"orbit linearization: {lin.build_s:.1f} s")
     tuning = tune_biped(lin, k0=k0, k1=k1, max_iter=max_iter, target=target, progress=lambda r: say(format_record(r)))
     res = tuning.result

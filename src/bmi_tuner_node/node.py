@@ -1,6 +1,7 @@
 """The tuner node ``bmi_tuner``: gets tuned gains and sets them on both controllers through their parameter services.
 
-The only module of :mod:`bmi_tuner` that imports rclpy; the gains come from :mod:`bmi_tuner.source`:
+A thin rclpy shell (package :mod:`bmi_tuner_node`; :mod:`bmi_tuner` stays ROS-free); the gains come from
+:mod:`bmi_tuner.source`:
 
 * ``source: cache`` (default) -- the parameter YAML ``gains_file`` written by ``bmi-tune``
   (default ``ros2_ws/config/tuned.yaml``: the paper's BMI plus the transient refinement);
@@ -44,7 +45,7 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 
 from biped_ros.read_only_parameters import declare_read_only
 from biped_core.errors import ParameterError
-from biped_core.gains import LocalGains
+from biped_core.gains import DEFAULT_K0, DEFAULT_K1, LocalGains
 from biped_ros.conversions import MessageError, phase_from_msg
 from biped_ros.gain_parameters import describe_changes
 from biped_ros.set_gains import SetGainsError, set_parameters
@@ -52,7 +53,7 @@ from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
 from biped_ros.stamps import ns_from_stamp, seconds
 from biped_ros.topics import CONTROLLER_NODES, GAIT_PHASE, HUMAN_NODE, TUNER_NODE, TUNER_TOPICS, create_subscription
 
-from .source import DEFAULT_TUNED_FILE, SOURCES, TuningFailed, load_cached, tune_now
+from bmi_tuner.source import DEFAULT_TUNED_FILE, SOURCES, TuningFailed, load_cached, tune_now
 
 EXIT_REJECTED = 1
 EXIT_NOT_FOUND = 3
@@ -110,7 +111,7 @@ class BmiTunerNode(Node):
         else:
             log.info(f"tuning now: the paper's iterative BMI from xi0 on {p['gait_file'] or 'the shipped gait'} (minutes)")
             self.tuned = tune_now(
-                p["gait_file"] or None, k0=p["tune.k0"], k1=p["tune.k1"], max_iter=int(p["tune.max_iter"]),
+                p["gait_file"] or None, subject_file=p["subject_file"] or None, k0=p["tune.k0"], k1=p["tune.k1"], max_iter=int(p["tune.max_iter"]),
                 target=p["tune.target"], refine=bool(p["tune.refine"]), refine_time=p["tune.refine_time"],
                 progress=lambda line: log.info(line),
             )  # fmt: skip
@@ -137,14 +138,15 @@ class BmiTunerNode(Node):
             ("source", "cache", "where the gains come from: cache (gains_file, written by bmi-tune) or tune (run the BMI now)"),
             ("gains_file", "", f"parameter YAML of the tuned gains (source cache; empty: {DEFAULT_TUNED_FILE})"),
             ("gait_file", "", "gait to tune on (source tune; empty: the shipped gait)"),
+            ("subject_file", "", "subject/device YAML the gait was designed for (source tune; empty: today's subject)"),
             ("tune_after_steps", 0, "0: push as soon as the controllers are found; N >= 1: the tuned gains take effect at the impact that ends step N"),
             ("targets", list(CONTROLLER_NODES), "controller nodes to set the gains on"),
             ("service_timeout", 30.0, "s to wait for the controllers' parameter services"),
             ("call_timeout", 5.0, "s to wait for each parameter service call"),
             ("result_file", "", "write what was pushed and the accept/reject results as JSON here (empty: do not)"),
             ("exit_after_push", True, "exit after the push (false: keep running until SIGINT/SIGTERM)"),
-            ("tune.k0", 900.0, "source tune: k0 of the output dynamics, 1/s^2 (not tuned)"),
-            ("tune.k1", 60.0, "source tune: k1 of the output dynamics, 1/s (not tuned)"),
+            ("tune.k0", DEFAULT_K0, "source tune: k0 of the output dynamics, 1/s^2 (not tuned)"),
+            ("tune.k1", DEFAULT_K1, "source tune: k1 of the output dynamics, 1/s (not tuned)"),
             ("tune.max_iter", 10, "source tune: outer iterations of the BMI algorithm"),
             ("tune.target", 0.5, "source tune: stop when rho(A) < target"),
             ("tune.refine", True, "source tune: run the transient refinement after the BMI (an extension beyond the paper)"),
@@ -261,7 +263,7 @@ class BmiTunerNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point of ``biped-tuner`` / ``python -m bmi_tuner.node``."""
+    """Entry point of ``biped-tuner`` / ``python -m bmi_tuner_node.node``."""
     from rclpy.executors import ExternalShutdownException
 
     from biped_ros.spin import spin_until_shutdown
