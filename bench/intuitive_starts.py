@@ -108,7 +108,9 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
         print(f"wall time per start: median {np.median(walls):.0f} s, max {walls.max():.0f} s, total {walls.sum():.0f} s "
               f"(shared 2-core machine, under load)")
     if json_path:
-        doc = {"benchmark": "intuitive_starts", "commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
+        from biped_core.provenance import run_meta
+
+        doc = {"benchmark": "intuitive_starts", "meta": run_meta(command="python bench/intuitive_starts.py --report"), "commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
                "load_avg_at_report": os.getloadavg(), "rho_ok": RHO_OK, "total_starts": total, "finished": len(recs),
                "not_tunable": len(recs) - len(tunable), "reached": len(ok), "tunable_finished": len(tunable),
                "wall_s_median": float(np.median(walls)) if len(walls) else None,

@@ -159,6 +159,9 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"unknown method(s) {bad}; choose from {METHODS}")
     probs = load_problems([x for x in args.only.split(",") if x] or None)
+    from biped_core.provenance import run_meta
+
+    meta = run_meta(command="python bench/sof_benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     commit = git_commit()  # the code this process imports (a later commit does not change a running process)
     dirty = subprocess.run(["git", "status", "--porcelain", "src"], cwd=REPO, capture_output=True, text=True).stdout.strip() != ""
     import bmi_tuner.baseline  # noqa: F401  (import cvxpy and scipy before the clocks start)
@@ -198,7 +201,7 @@ def main(argv=None) -> int:
         doc = {"benchmark": "sof_benchmark", "commit": commit + ("+uncommitted src changes" if dirty else ""), "host": platform.node(), "cpus": os.cpu_count(),
                "python": sys.version.split()[0], "load_avg_at_end": os.getloadavg(), "h": args.h, "time_limit": args.time_limit,
                "alpha_ok": ALPHA_OK, "methods": methods, "success": counts, "problems": total, "rows": rows,
-               "command": "python bench/sof_benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+               "command": meta["command"], "meta": meta}
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(doc, indent=1) + "\n")
