@@ -651,6 +651,53 @@ class _Outer:
         return 0.0, None, self.rho
 
 
+def _phase0_reached(run, S, p0, it, t_bmi, rho_start):
+    """Phase 0 reached the target on the linearization: if the true Jacobian agrees, no BMI is needed."""
+    o, target, kappa, d0 = run.o, run.o["target"], run.o["kappa"], p0.d
+    t, F_new, rho_new = run.line_search(d0, it, p0.rho)
+    if F_new is not None and rho_new < target:
+        Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
+        mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
+        run.xi, run.F, run.rho, run.W = run.xi + t * d0, F_new, rho_new, Wc
+        nd = t * float(np.linalg.norm(d0))
+        run.add(IterationRecord(it, rho_start, rho_new, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                "", st.PHASE0, p0.rho, p0.starts, t))
+        return run.finish(st.CONVERGED, f"rho(A(xi)) = {rho_new:.6g} < target {target:g} after {it + 1} outer iteration(s) "
+                          f"(phase 0 reached it on the linearization; {p0.starts} start(s), {p0.evaluations} eigendecompositions)")
+    return None
+
+
+def _phase0_failed(run, S, p0, it, t_bmi, rho_start):
+    """Phase 0 found no Schur point of the linearization: a BMI from here (phase 1) makes ~no progress
+    (measured on the SOF benchmark), so the phase-0 step itself is the candidate, and the next outer
+    iteration restarts phase 0 from the new (or the same) xi with other seeds. Returns ``(result or
+    None, S)``; S is None after a step (the sensitivities must be re-evaluated)."""
+    o, m, target, kappa, d0 = run.o, run.o["m"], run.o["target"], run.o["kappa"], p0.d
+    run.p0_starts += p0.starts
+    Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
+    mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
+    modes = _insensitive_unstable_modes(product(run.F), S[0] if m == 1 else _product_sensitivity(run.F, S))
+    if modes:
+        run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, 0.0, 0.0, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                "", st.INFEASIBLE, p0.rho, p0.starts, 0.0))
+        return run.finish(st.INFEASIBLE, _infeasible_message(run, S, it, p0, modes=modes)), S
+    t, F_new, rho_new = run.line_search(d0, it, p0.rho)
+    nd = t * float(np.linalg.norm(d0))
+    if t > 0 and F_new is None:
+        run.add(IterationRecord(it, rho_start, math.nan, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                                "", st.PHASE0, p0.rho, p0.starts, t))
+        return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values"), S
+    if t > 0:
+        run.xi, run.F, run.rho, S = run.xi + t * d0, F_new, rho_new, None
+    run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
+                            "", st.PHASE0, p0.rho, p0.starts, t))
+    if run.rho < target:
+        return run.finish(st.CONVERGED, f"rho(A(xi)) = {run.rho:.6g} < target {target:g} after {it + 1} outer iteration(s)"), S
+    if run.deadline is not None and time.perf_counter() > run.deadline:
+        return run.finish(st.TIME_LIMIT, f"time limit of {o['time_limit']:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {run.rho:.6g} >= target {target:g}{run.no_start_note()}"), S
+    return None, S
+
+
 def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
     """The outer iteration: phase 0, one BMI, the outer line search; see the module docstring."""
     m, target, kappa, max_inner = o["m"], o["target"], o["kappa"], o["max_inner"]
@@ -673,43 +720,13 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
         d0 = None if p0 is None else p0.d
         rho_start = run.rho
         if p0 is not None and p0.rho < target:
-            # Phase 0 reached the target on the linearization: if the true Jacobian agrees, no BMI is needed.
-            t, F_new, rho_new = run.line_search(d0, it, p0.rho)
-            if F_new is not None and rho_new < target:
-                Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
-                mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
-                run.xi, run.F, run.rho, run.W = run.xi + t * d0, F_new, rho_new, Wc
-                nd = t * float(np.linalg.norm(d0))
-                run.add(IterationRecord(it, rho_start, rho_new, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
-                                        "", st.PHASE0, p0.rho, p0.starts, t))
-                return run.finish(st.CONVERGED, f"rho(A(xi)) = {rho_new:.6g} < target {target:g} after {it + 1} outer iteration(s) "
-                                  f"(phase 0 reached it on the linearization; {p0.starts} start(s), {p0.evaluations} eigendecompositions)")
+            done = _phase0_reached(run, S, p0, it, t_bmi, rho_start)
+            if done is not None:
+                return done
         if p0 is not None and p0.rho >= 1.0:
-            # Phase 0 found no Schur point of the linearization: a BMI from here (phase 1) makes ~no progress
-            # (measured on the SOF benchmark), so the phase-0 step itself is the candidate, and the next
-            # outer iteration restarts phase 0 from the new (or the same) xi with other seeds.
-            run.p0_starts += p0.starts
-            Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
-            mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
-            modes = _insensitive_unstable_modes(product(run.F), S[0] if m == 1 else _product_sensitivity(run.F, S))
-            if modes:
-                run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, 0.0, 0.0, 0, 0, time.perf_counter() - t_bmi, 0.0,
-                                        "", st.INFEASIBLE, p0.rho, p0.starts, 0.0))
-                return run.finish(st.INFEASIBLE, _infeasible_message(run, S, it, p0, modes=modes))
-            t, F_new, rho_new = run.line_search(d0, it, p0.rho)
-            nd = t * float(np.linalg.norm(d0))
-            if t > 0 and F_new is None:
-                run.add(IterationRecord(it, rho_start, math.nan, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
-                                        "", st.PHASE0, p0.rho, p0.starts, t))
-                return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values")
-            if t > 0:
-                run.xi, run.F, run.rho, S = run.xi + t * d0, F_new, rho_new, None
-            run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
-                                    "", st.PHASE0, p0.rho, p0.starts, t))
-            if run.rho < target:
-                return run.finish(st.CONVERGED, f"rho(A(xi)) = {run.rho:.6g} < target {target:g} after {it + 1} outer iteration(s)")
-            if run.deadline is not None and time.perf_counter() > run.deadline:
-                return run.finish(st.TIME_LIMIT, f"time limit of {o['time_limit']:g} s reached after {it + 1} outer iteration(s); rho(A(xi)) = {run.rho:.6g} >= target {target:g}{run.no_start_note()}")
+            done, S = _phase0_failed(run, S, p0, it, t_bmi, rho_start)
+            if done is not None:
+                return done
             continue
         if p0 is not None:
             run.p0_found = True
