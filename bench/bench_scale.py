@@ -124,6 +124,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(REPO / "bench"))
     from results_io import write_results
 
+    stamp = commit()  # at the start: the code that runs (a commit made during a long run is not it)
     load = os.getloadavg()
     machine = {"processor": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                "load_average": list(load), "python": platform.python_version()}
@@ -131,7 +132,7 @@ def main(argv=None) -> int:
           f"{load[2]:.2f} (shared: timings vary)", flush=True)
     runs = [run_one(n, p, seed, args.rho0, args.max_iter, args.time_limit, args.bmi_time_limit, variant)
             for n, p in sizes for seed in args.seeds for variant in args.variants]
-    doc = {"bench": "bench_scale", "commit": commit(), "machine": machine, "goal_s": GOAL_S, "runs": runs}
+    doc = {"bench": "bench_scale", "commit": stamp, "machine": machine, "goal_s": GOAL_S, "runs": runs}
     table = "\n".join(["| n | p | seed | variant | rho0 -> rho | BMIs | s per BMI | total s | CPU s | solver share |", "|---|---|---|---|---|---|---|---|---|---|"]
                       + [f"| {r['n']} | {r['p']} | {r['seed']} | {r['variant']} | {r['rho0']:.3f} -> {r['rho_final']:.3f} | {r['iterations']} | "
                          f"{np.mean(r['seconds_per_bmi']) if r['seconds_per_bmi'] else 0:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
