@@ -205,3 +205,53 @@ def test_symmetric_design_is_unchanged_by_subject_support(model, gait):
     assert np.abs(st.x - gait.x_samples[0]).max() <= MIRROR_AGREEMENT_TOL
     assert gait.symmetric and Subject().fingerprint() == DEFAULT_SUBJECT.fingerprint()
     assert isinstance(gait.design, DesignVector)
+
+
+# --- the asymmetric (transpelvic) orbit ------------------------------------------------------------------------
+
+TRANSPELVIC_GAIT = SUBJECTS / "transpelvic_example.gait.npz"
+#: Equality residual of the shipped two-step design (polished to 1e-11) re-evaluated here.
+TWO_STEP_RESIDUAL_TOL = 1e-9
+#: The issue's bound on ||P(x*) - x*|| through the full nonlinear model (adaptive integration, rtol 1e-12).
+PERIODICITY_TOL = 1e-8
+#: The right and left steps must differ by more than this (s or m) to count as an asymmetric orbit.
+ASYMMETRY_MIN = 1e-3
+
+
+@pytest.fixture(scope="module")
+def transpelvic():
+    from biped_core.gait import Gait
+
+    subject = load_subject(SUBJECTS / "transpelvic_example.yaml")
+    return build_model(subject), Gait.load(TRANSPELVIC_GAIT), subject
+
+
+def test_transpelvic_gait_is_a_two_step_orbit_of_its_model(transpelvic, gait):
+    model, g, subject = transpelvic
+    assert not g.symmetric and g.subject["fingerprint"] == subject.fingerprint()
+    ws = model.create_workspace()
+    z = TwoStepDesign(g.design, g.design_left).pack()
+    assert np.abs(two_step_residuals(model, ws, z, g.spec, g.spec.h_final)).max() <= TWO_STEP_RESIDUAL_TOL
+    # negative control: the symmetric gait is far from periodic on this model
+    z_sym = TwoStepDesign.from_symmetric(gait.design).pack()
+    assert np.abs(two_step_residuals(model, ws, z_sym, g.spec, g.spec.h_final)).max() > 1e-2
+
+
+def test_transpelvic_orbit_is_periodic_through_the_full_model_and_its_steps_differ(transpelvic):
+    from biped_core.gait_check import check_gait
+
+    model, g, _ = transpelvic
+    chk = check_gait(model, g)
+    assert chk.periodicity_residual <= PERIODICITY_TOL
+    assert chk.speed_mps == pytest.approx(g.spec.speed, abs=1e-6)
+    assert chk.theta_monotonic and chk.min_normal_force_n > 0
+    diff = max(abs(chk.step_periods_s[0] - chk.step_periods_s[1]), abs(chk.step_lengths_m[0] - chk.step_lengths_m[1]))
+    assert diff > ASYMMETRY_MIN
+    # the re-simulated steps are the designed ones (no mirror anywhere)
+    assert chk.step_periods_s == pytest.approx(list(g.periods), abs=1e-8)
+
+
+def test_transpelvic_gait_refuses_the_default_subject(transpelvic):
+    _, g, _ = transpelvic
+    with pytest.raises(SubjectMismatchError, match="transpelvic_example"):
+        check_subject_match(g.subject, DEFAULT_SUBJECT)
