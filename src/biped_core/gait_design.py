@@ -23,7 +23,9 @@ Method (in the spirit of the paper's ref. [8], with time instead of theta as the
 * Stage 1 (optional, ``scipy.optimize.minimize`` with SLSQP) lowers the cost of mechanical transport
   subject to the equalities and the feasibility inequalities of :class:`DesignProblem`; stage 2, a
   minimum-norm Gauss-Newton iteration with backtracking and the finer integrator step, drives the
-  equality residuals to round-off.
+  equality residuals to round-off. The two-step design keeps its finite-difference Jacobian between
+  iterations (Broyden updates), and when the Gauss-Newton correction of the guess leaves a feasibility
+  margin negative it projects onto the feasible set (SLSQP on ||z - z_1||^2) and polishes again.
 
 The integrator is DOP853 with a *fixed* step (tolerances out of play), so the residuals are smooth
 functions of the unknowns and finite-difference gradients are clean.
