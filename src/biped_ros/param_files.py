@@ -227,7 +227,8 @@ def controller_parameters(path: str | os.PathLike, subsystem, *, overrides: Mapp
     gain_names = LocalGains.parameter_names(subsystem.name)
     defaults = initial_gains()[0 if subsystem is HUMAN else 1]
     try:
-        settings = ControllerSettings(control_period=values.get("control_period", 1e-3), gait_file=values.get("gait_file", ""))
+        settings = ControllerSettings(control_period=values.get("control_period", 1e-3), gait_file=values.get("gait_file", ""),
+                                      subject_file=values.get("subject_file", ""))
         gains = defaults.with_changes(**{k: v for k, v in values.items() if k in gain_names})
         validate_gains(subsystem, gains, settings)
     except ParameterError as err:

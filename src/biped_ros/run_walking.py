@@ -381,7 +381,7 @@ def controller_parameter_sections(args) -> dict[str, dict]:
         if path is None:
             out[node] = dict(overrides)
         else:
-            values = controller_parameters(path, sub, overrides={"gait_file": overrides["gait_file"]} if args.gait else None)
+            values = controller_parameters(path, sub, overrides={k: overrides[k] for k in ("gait_file", "subject_file") if k in overrides} or None)
             file_period = values.get("control_period")
             if file_period is not None and file_period != overrides["control_period"]:
                 raise ParameterFileError(
