@@ -27,6 +27,9 @@ from typing import Callable, Iterable, Mapping
 
 #: The node name reported for a GID the graph does not (yet) show.
 UNKNOWN_NODE = "an unknown node"
+#: The name ROS 2's graph gives an endpoint whose participant it has not fully discovered yet (the graph
+#: is still forming, e.g. on a loaded machine): such an entry names nobody and releases no pin.
+GRAPH_UNNAMED = "_NODE_NAME_UNKNOWN_"
 #: Event levels.
 WARN, ERROR = "WARN", "ERROR"
 
@@ -75,6 +78,7 @@ class PublisherPins:
         self.pinned: dict[str, tuple[str, bytes] | None] = {t: None for t in self.expected}
         self._gid: dict[str, bytes | None] = {t: None for t in self.expected}  # the fast path of accept
         self._names: dict[bytes, str] = {}
+        self._listed: dict[str, set[bytes]] = {t: set() for t in self.expected}  # named writers the graph shows now
         self.pinned_nodes: dict[str, list[str]] = {t: [] for t in self.expected}
         self._had_expected: set[str] = set()  # topics once pinned to the expected node: no stand-in after it
         self.foreign_messages: dict[str, dict[str, int]] = {t: {} for t in self.expected}
@@ -82,11 +86,17 @@ class PublisherPins:
 
     def update(self, topic: str, publishers: Iterable[tuple[str, bytes]] | None = None) -> None:
         """Take the graph's publishers of ``topic`` (looked up when not given): pin, release, report."""
-        pubs = [(n, bytes(g)) for n, g in (self._lookup(topic) if publishers is None else publishers)]
-        for n, g in pubs:
-            self._names[g] = n
+        listed = [(n, bytes(g)) for n, g in (self._lookup(topic) if publishers is None else publishers)]
+        in_flux = any(n == GRAPH_UNNAMED for n, _ in listed)
+        for n, g in listed:
+            if n != GRAPH_UNNAMED:
+                self._names[g] = n
+        # an unnamed entry is a known endpoint whose name the graph lost for a moment, or a new one: use the
+        # name seen before, else leave it out until the graph names it
+        pubs = [(self._names[g], g) for _, g in listed if g in self._names]
+        self._listed[topic] = {g for _, g in pubs}
         pin = self.pinned[topic]
-        if pin is not None and pin[1] not in {g for _, g in pubs}:
+        if pin is not None and pin[1] not in {g for _, g in listed} and not in_flux:
             self._on_event(WARN, topic, f"the pinned publisher of {topic} ({pin[0]}) left the graph; pinning again")
             pin = self.pinned[topic] = None
             self._gid[topic] = None
@@ -118,13 +128,23 @@ class PublisherPins:
         """Whether ``topic`` was pinned and its publisher has left the graph (nothing pinned since)."""
         return self.pinned[topic] is None and bool(self.pinned_nodes[topic])
 
-    def accept(self, topic: str, gid: bytes) -> bool:
-        """Whether a message of ``topic`` from publisher ``gid`` is taken (else it is counted and reported)."""
+    def _own(self, topic: str, gid: bytes) -> bool:
+        """``gid`` is the pinned writer, or another writer of the pinned node that the graph shows now, when
+        that node is the expected one (a node's writers share its name; a stand-in's pin stays on its one
+        writer; a writer that left the graph, e.g. of a restarted node, is not taken)."""
         if gid == self._gid[topic]:
             return True
+        pin = self.pinned[topic]
+        return (pin is not None and pin[0] == self.expected[topic] and self._names.get(gid) == pin[0]
+                and gid in self._listed[topic])
+
+    def accept(self, topic: str, gid: bytes) -> bool:
+        """Whether a message of ``topic`` from publisher ``gid`` is taken (else it is counted and reported)."""
+        if self._own(topic, gid):
+            return True
         if gid not in self._names or self._gid[topic] is None:
-            self.update(topic)
-            if gid == self._gid[topic]:
+            self.update(topic)  # a writer the graph had not named yet, or nothing pinned yet: look again
+            if self._own(topic, gid):
                 return True
         node = self._names.get(gid, UNKNOWN_NODE)
         counts = self.foreign_messages[topic]

@@ -72,3 +72,32 @@ def test_after_the_expected_node_left_no_stand_in_is_taken():
     graph[T] = [("rogue_imu", ROGUE)]  # the run ended, the rogue stays
     pins.update(T)
     assert pins.pinned[T] is None and not pins.accept(T, ROGUE)
+
+
+def test_an_entry_the_graph_has_not_named_yet_releases_no_pin_and_is_named_later():
+    """On a loaded machine the graph lists an endpoint as ``_NODE_NAME_UNKNOWN_`` while it is still
+    discovering the participant: that is no reason to drop the pinned writer, and the message of a
+    writer named later is taken once the graph names it."""
+    from biped_core.pinning import GRAPH_UNNAMED
+
+    graph = {T: [("prosthesis_controller", SIM)]}
+    pins, events = rig(graph)
+    pins.update(T)
+    graph[T] = [(GRAPH_UNNAMED, SIM)]  # the same writer, its name lost for a moment
+    pins.update(T)
+    assert pins.pinned[T] == ("prosthesis_controller", SIM) and not any("left the graph" in e[2] for e in events)
+    assert pins.accept(T, SIM)
+    graph[T] = [(GRAPH_UNNAMED, DRIVER)]  # a new writer, not named yet: not taken
+    assert not pins.accept(T, DRIVER)
+    graph[T] = [("prosthesis_controller", SIM), ("prosthesis_controller", DRIVER)]  # named: a writer of the pinned node
+    assert pins.accept(T, DRIVER) and pins.accept(T, SIM)
+    graph[T].append(("rogue_commander", ROGUE))
+    assert not pins.accept(T, ROGUE)
+
+
+def test_a_stand_in_pin_stays_on_its_one_writer():
+    graph = {T: [("replay_compare", DRIVER)]}
+    pins, _ = rig(graph, allow_sole=True)
+    assert pins.accept(T, DRIVER)
+    graph[T] = [("replay_compare", DRIVER), ("replay_compare", ROGUE)]
+    assert not pins.accept(T, ROGUE)
