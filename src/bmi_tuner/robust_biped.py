@@ -134,7 +134,7 @@ class BipedRobustSystem:
 #: iterations drove the human's left-stance D to cond 1.9e4; those gains commanded 1257 N m and lifted
 #: the stance foot in step 3 after the paper's -2 deg/s torso-roll perturbation (the tuned gains: cond
 #: <= 62, 76 N m, walking).
-MAX_DECOUPLING_CONDITION = 100.0
+MAX_DECOUPLING_CONDITION = 65.0
 
 
 def decoupling_condition(lin, xi, n_theta: int = 101) -> dict:
