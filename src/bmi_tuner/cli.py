@@ -50,13 +50,20 @@ def main(argv=None) -> int:
     p.add_argument("--no-proof", action="store_true", help="skip the closed-loop simulations")
     p.add_argument("--no-basin", action="store_true", help="skip the basin bisections")
     p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="tuned gains YAML")
+    p.add_argument("--subject", type=Path, default=None,
+                   help="subject/device YAML (ros2_ws/subjects/); the gait must be designed for it")
+    p.add_argument("--allow-subject-mismatch", action="store_true",
+                   help="deliberate mismatch test: tune a gait designed for another subject")
+    p.add_argument("--out", type=Path, default=None,
+                   help="tuned gains YAML (default ros2_ws/config/tuned.yaml; tuned_<subject>.yaml with --subject)")
     add_json_argument(p, "write the JSON report to PATH ('-', or --json alone: stdout)")
     p.add_argument("--robust", action="store_true", help="H-infinity robust tuning from the tuned gains (docs/robust.md); writes robust.yaml")
     p.add_argument("--scenarios", type=Path, default=None, help="with --robust: YAML of channel weights and options")
     p.add_argument("--robust-start", type=Path, default=None, help="with --robust: start xi .npy (default tuned.xi.npy)")
     p.add_argument("--robust-iter", type=int, default=20, help="with --robust: iterations (default 20)")
     args = p.parse_args(argv)
+    if args.out is None and args.subject is None:
+        args.out = DEFAULT_OUT
     if args.robust:
         from .robust_cli import run
 
@@ -72,6 +79,8 @@ def main(argv=None) -> int:
     from .algorithm import format_record
     from .biped import refine_biped, tune_biped
 
+    from biped_core.subject import SubjectMismatchError, check_subject_match, subject_or_default
+
     try:
         check_degree(args.output_degree, "--output-degree")
     except ParameterError as exc:
@@ -79,11 +88,15 @@ def main(argv=None) -> int:
         return 2
     try:
         gait = Gait.load(args.gait)
-    except GaitFileError as exc:
+        subject = subject_or_default(args.subject)
+        check_subject_match(gait.subject, subject, allow_mismatch=args.allow_subject_mismatch, what="--subject")
+    except (GaitFileError, SubjectMismatchError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.out is None:
+        args.out = DEFAULT_OUT if args.subject is None else DEFAULT_OUT.with_name(f"tuned_{subject.name}.yaml")
     gait_path = args.gait or default_gait_path()
-    model = build_model()
+    model = build_model(subject)
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     lin = linearize_orbit(model, gait)
@@ -97,7 +110,10 @@ def main(argv=None) -> int:
     print(f"BMI ({args.method}): {res.status}: {res.message}")
     print(f"rho {tuning.rho_initial:.4f} -> {tuning.rho_final:.4f} in {res.iterations} iterations, "
           f"{tuning.wall_s:.1f} s (A and dA: {tuning.jacobian_s:.1f} s)")
+    from biped_core.provenance import run_meta
+
     report = {
+        "meta": run_meta(command=" ".join(["bmi-tune", *(sys.argv[1:] if argv is None else argv)])),
         "n_states": 18,
         "jacobian_shape": [17, 17],
         "jacobian_full_shape": [18, 18],
@@ -112,6 +128,7 @@ def main(argv=None) -> int:
         "k0": args.k0,
         "k1": args.k1,
         "gait": str(gait_path),
+        "subject": subject.as_dict(),
         "rho_initial": tuning.rho_initial,
         "rho_final": tuning.rho_final,
         "status": res.status,
@@ -153,7 +170,8 @@ def main(argv=None) -> int:
         if ref.spectral_radius < tuning.rho_final:
             xi_final = ref.xi
     hum, pro = gains_from_xi(xi_final, k0=args.k0, k1=args.k1)
-    comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}:\n"
+    comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}"
+               f" for subject {subject.name} ({subject.fingerprint()}):\n"
                f"rho(A) {tuning.rho_initial:.4f} -> {jacobian(lin, xi_final, k0=args.k0, k1=args.k1).spectral_radius:.4f}")
     out = write_gains_yaml(args.out, hum, pro, comment)
     bmi_out = write_gains_yaml(args.out.with_name(args.out.stem + "_bmi" + args.out.suffix), *gains_from_xi(xi_bmi, k0=args.k0, k1=args.k1),
