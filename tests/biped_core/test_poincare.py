@@ -69,6 +69,7 @@ def test_gauge_directions_have_zero_sensitivity(orbit_lin, J0):
     assert np.abs(dA_dir).max() < 1e-8 * np.abs(J0.dA).max()
 
 
+@pytest.mark.slow  # a second orbit linearization at 2000 RK4 steps per phase (~1 min)
 def test_rk4_grid_is_converged(model, gait, J0):
     fine = jacobian(linearize_orbit(model, gait, n_steps=2000), XI0)
     assert np.abs(fine.A - J0.A).max() / np.abs(J0.A).max() < 1e-6
