@@ -85,9 +85,12 @@ biped-gait check --subject ros2_ws/subjects/transpelvic_example.yaml --gait ros2
 bmi-tune --subject ros2_ws/subjects/transpelvic_example.yaml --gait ros2_ws/subjects/transpelvic_example.gait.npz \\
     --method per_step --no-refine --no-proof --json ros2_ws/out/subjects/bmi_transpelvic.json
 bmi-tune --method per_step --no-refine --no-proof --out /tmp/tuned_sym.yaml --json ros2_ws/out/subjects/bmi_symmetric.json
-ROS_DOMAIN_ID=36 ./ros2_ws/run_walking.sh --subject ros2_ws/subjects/transpelvic_example.yaml --perturb-component all \\
+ROS_DOMAIN_ID=36 ./ros2_ws/run_walking.sh --subject ros2_ws/subjects/transpelvic_example.yaml \\
     --summary ros2_ws/out/subjects/walk_transpelvic.json --bag /tmp/bag_transpelvic
-ROS_DOMAIN_ID=36 ./ros2_ws/run_walking.sh --perturb-component all --summary ros2_ws/out/subjects/walk_symmetric.json --bag /tmp/bag_sym
+ROS_DOMAIN_ID=36 ./ros2_ws/run_walking.sh --subject ros2_ws/subjects/transpelvic_example.yaml --perturb-component all \\
+    --summary ros2_ws/out/subjects/walk_transpelvic_all9.json --bag /tmp/bag_transpelvic_all9
+ROS_DOMAIN_ID=36 ./ros2_ws/run_walking.sh --summary ros2_ws/out/subjects/walk_symmetric.json --bag /tmp/bag_sym
+ROS_DOMAIN_ID=36 ./ros2_ws/run_walking.sh --perturb-component all --summary ros2_ws/out/subjects/walk_symmetric_all9.json --bag /tmp/bag_sym_all9
 python bench/robustness.py --readings c --gains tuned --no-linear --workers 1 --conditions nominal prosthesis_mass_-20 \\
     --json ros2_ws/out/subjects/robustness_symmetric.json
 python bench/robustness.py --readings c --gains tuned --no-linear --workers 2 --conditions nominal prosthesis_mass_-20 \\
@@ -188,7 +191,8 @@ def collect(args) -> int:
             "check": chk.as_dict(), "steps": steps, "rho_initial": rho0, "rho_tuned": tuned,
             "tuned_gains": str(Path(case["tuned"]).relative_to(REPO)),
             "bmi": _read_json(OUT / f"bmi_{key}.json"),
-            "walk": _walk_figures(_read_json(OUT / f"walk_{key}.json"), gait.x_star),
+            "walks": {name: _walk_figures(_read_json(OUT / f"walk_{key}{suffix}.json"), gait.x_star)
+                      for name, suffix in (("torso_roll", ""), ("all9", "_all9"))},
             "robustness": _read_json(OUT / f"robustness_{key}.json"),
         }
         if out["bmi"]:  # keep the figures, not every BMI record
@@ -254,6 +258,12 @@ def render(args) -> int:
     L.append("")
     L.append("## BMI tuning (rho before / after)")
     L.append("")
+    L.append("Both subjects tuned with the same command (`bmi-tune --method per_step --no-refine --no-proof`, the product "
+             "form A = A_L A_R over the two different steps). The walks below use today's shipped gains "
+             "(`tuned.yaml`: the paper's BMI plus the transient refinement) and, for the transpelvic example, its per-step "
+             "BMI gains without the refinement (not run for this page), so the two rows of the walks do not compare equal "
+             "tunings; the refinement's smaller transient growth is a plausible, untested, reason for the reading-(b) fall.")
+    L.append("")
     L.append("| | method | rho(A) at xi0 | rho(A) after the BMI | BMI iterations | status | wall s (under load) |")
     L.append("|---|---|---|---|---|---|---|")
     for c in (sym, asy):
@@ -273,14 +283,14 @@ def render(args) -> int:
     L.append("| | perturbation | status | steps | \\|\\|x_0 - x*\\|\\| | peak | \\|\\|x_K - x*\\|\\| (last right-stance start) | wall s |")
     L.append("|---|---|---|---|---|---|---|---|")
     for c in (sym, asy):
-        w = c["walk"]
-        if w:
-            pert = w["perturbation_deg_s"]
-            what = "all 9 rates" if len(set(pert)) == 1 else "one rate"
-            L.append(f"| {c['label'].split(' (')[0]} | {min(pert):+g} deg/s, {what} | {w['status']} | {w['steps_walked']}/{w['steps_requested']} | "
-                     f"{w['deviation_initial']:.2e} | {w['deviation_peak']:.2e} | {w['deviation_final']:.2e} | {_fmt(w['wall_time_s'], '.0f')} |")
-        else:
-            L.append(f"| {c['label'].split(' (')[0]} | — | not run | — | — | — | — | — |")
+        for name, what in (("torso_roll", "torso roll rate only (reading (a))"), ("all9", "all 9 rates (reading (b))")):
+            w = c["walks"].get(name)
+            if w:
+                L.append(f"| {c['label'].split(' (')[0]} | {min(w['perturbation_deg_s']):+g} deg/s, {what} | {w['status']} | "
+                         f"{w['steps_walked']}/{w['steps_requested']} | {w['deviation_initial']:.2e} | {w['deviation_peak']:.2e} | "
+                         f"{w['deviation_final']:.2e} | {_fmt(w['wall_time_s'], '.0f')} |")
+            else:
+                L.append(f"| {c['label'].split(' (')[0]} | {what} | not run | — | — | — | — | — |")
     L.append("")
     L.append("## Robustness to the remaining mismatch (reading (c): the condition alone, tuned gains, 50 steps)")
     L.append("")
