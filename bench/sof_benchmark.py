@@ -2,6 +2,8 @@
 
     nice -n 10 python bench/sof_benchmark.py --json bench/results/sof_benchmark.json > /tmp/sof.log
     python bench/sof_benchmark.py --only AC1,HE1 --methods tune,paper     # a few problems, other columns
+    python bench/sof_benchmark.py --render bench/results/sof_benchmark.json --markdown docs/results/sof_benchmark.md
+    python bench/sof_benchmark.py --scalar-scan        # single-gain plants: smallest abscissa over a gain grid
 
 The problems are the open-loop unstable (spectral abscissa >= 0) plants with n <= 20 of COMPleib
 (F. Leibfritz, 2004) stored in ``bench/data/sof/*.json``, each file naming the library, the original
@@ -126,12 +128,42 @@ def main(argv=None) -> int:
     ap.add_argument("--h", type=float, default=DEFAULT_H, help=f"Euler step of the posed problems (default {DEFAULT_H:g})")
     ap.add_argument("--time-limit", type=float, default=20.0, help="wall-time budget per problem and method, s (20)")
     ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--markdown", default=None, help="write the table as a markdown page here")
+    ap.add_argument("--render", default=None, help="do not run: render --markdown from this results JSON")
+    ap.add_argument("--scalar-scan", action="store_true",
+                    help="do not run: for plants with one gain (m = p = 1), the smallest abscissa over k in +-[1e-4, 1e6]")
     args = ap.parse_args(argv)
+    if args.scalar_scan:
+        grid = np.logspace(-4, 6, 20001)
+        for prob in load_problems([x for x in args.only.split(",") if x] or None):
+            if prob["m"] * prob["p"] != 1:
+                continue
+            b = feedback_basis(prob["B"], prob["C"])[0]
+            ks = np.concatenate([-grid[::-1], [0.0], grid])
+            al = np.array([abscissa(prob["A"] + k * b) for k in ks])
+            i = int(np.argmin(al))
+            print(f"{prob['name']}: smallest spectral abscissa over {ks.size} gains k in +-[1e-4, 1e6]: {al[i]:+.4g} at k = {ks[i]:.4g}")
+        return 0
+    if args.render:
+        doc = json.loads(Path(args.render).read_text())
+        page = markdown(doc, args.render)
+        if args.markdown:
+            Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.markdown).write_text(page)
+            print(f"bench/sof_benchmark.py: wrote {args.markdown}")
+        else:
+            print(page)
+        return 0
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in METHODS]
     if bad:
         ap.error(f"unknown method(s) {bad}; choose from {METHODS}")
     probs = load_problems([x for x in args.only.split(",") if x] or None)
+    from biped_core.provenance import run_meta
+
+    meta = run_meta(command="python bench/sof_benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    commit = git_commit()  # the code this process imports (a later commit does not change a running process)
+    dirty = subprocess.run(["git", "status", "--porcelain", "src"], cwd=REPO, capture_output=True, text=True).stdout.strip() != ""
     import bmi_tuner.baseline  # noqa: F401  (import cvxpy and scipy before the clocks start)
     import bmi_tuner.continuous  # noqa: F401
     rows = []
@@ -166,15 +198,43 @@ def main(argv=None) -> int:
         secs = [r[m]["seconds"] for r in rows]
         print(f"  {m:10s} {counts[m]:3d} / {total}  ({100.0 * counts[m] / max(total, 1):.0f} %), wall {sum(secs):.0f} s in all, median {np.median(secs):.2f} s")
     if args.json:
-        doc = {"benchmark": "sof_benchmark", "commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
+        doc = {"benchmark": "sof_benchmark", "commit": commit + ("+uncommitted src changes" if dirty else ""), "host": platform.node(), "cpus": os.cpu_count(),
                "python": sys.version.split()[0], "load_avg_at_end": os.getloadavg(), "h": args.h, "time_limit": args.time_limit,
                "alpha_ok": ALPHA_OK, "methods": methods, "success": counts, "problems": total, "rows": rows,
-               "command": "python bench/sof_benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+               "command": meta["command"], "meta": meta}
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(doc, indent=1) + "\n")
         print(f"bench/sof_benchmark.py: wrote {path}")
+        if args.markdown:
+            Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.markdown).write_text(markdown(doc, args.json))
+            print(f"bench/sof_benchmark.py: wrote {args.markdown}")
     return 0
+
+
+def markdown(doc: dict, source: str) -> str:
+    """The results page: one row per problem, the counts, the stamp (generated, never hand-edited)."""
+    methods = doc["methods"]
+    names = {"tune": "tune (Euler map, defaults)", "baseline": "baseline (BFGS 10 s + Nelder-Mead 10 s)",
+             "continuous": "tune_continuous (Cayley)", "paper": "tune, phase0=False (BMI alone)"}
+    out = ["# SOF benchmark: COMPleib plants, tune against the baseline", "",
+           f"Generated by `python bench/sof_benchmark.py --render {source} --markdown <this file>` from the results of "
+           f"`{doc['command']}` at commit `{doc['commit'][:10]}` on `{doc['host']}` ({doc['cpus']} CPUs, load average at the end "
+           f"{', '.join(f'{x:.1f}' for x in doc['load_avg_at_end'])}: wall times are under that load). Euler step h = {doc['h']:g}, "
+           f"budget {doc['time_limit']:g} s per problem and method, success = spectral abscissa of A + B K C < {doc['alpha_ok']:g}.", "",
+           "| method | stabilized |", "| --- | --- |"]
+    for m in methods:
+        out.append(f"| {names.get(m, m)} | {doc['success'][m]} / {doc['problems']} |")
+    out += ["", "| problem | n | m | p | open-loop alpha | " + " | ".join(f"{m}: alpha, s" for m in methods) + " | source |",
+            "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in methods) + " | --- |"]
+    for r in doc["rows"]:
+        cells = [f"{r[m]['alpha']:+.3g} {'ok' if r[m]['success'] else '**no**'}, {r[m]['seconds']:.1f}" for m in methods]
+        out.append(f"| {r['name']} | {r['n']} | {r['m']} | {r['p']} | {r['alpha_open_loop']:+.3g} | " + " | ".join(cells)
+                   + f" | {r['source']} |")
+    out += ["", "Data: `bench/data/sof/<problem>.json` (A, B, C with the library, the original publication and the "
+            "transcription named in each file).", ""]
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

@@ -62,6 +62,7 @@ from rclpy.node import Node
 
 from biped_bag.errors import BagArgumentError, BagExistsError, MessageTypeError
 from biped_bag.format import (
+    LOG_CLOCK_KEY,
     PARAMETER_EVENT_TYPE,
     PARAMETER_SNAPSHOT_TOPIC,
     import_message_class,
@@ -88,6 +89,9 @@ class RecorderOptions:
     parameter_snapshot: bool = True
     snapshot_timeout: float = DEFAULT_SNAPSHOT_TIMEOUT
     use_sim_time: bool = False
+    #: Subscribe best effort whatever the publishers offer (the live view: a slow viewer must never make a
+    #: reliable publisher wait; a bag needs reliable).
+    best_effort: bool = False
 
     def validate(self) -> None:
         """Raise :class:`BagArgumentError` for out-of-range values."""
@@ -107,7 +111,7 @@ class RecorderOptions:
                 raise BagArgumentError(f"--topics: {t!r} is not an absolute topic name (write '/{t}')")
 
 
-def subscription_qos(offered: Sequence[Any], depth: int) -> Any:
+def subscription_qos(offered: Sequence[Any], depth: int, best_effort: bool = False) -> Any:
     """The QoS to request so that every offering publisher matches (rosbag2's adaptation).
 
     Parameters
@@ -116,10 +120,12 @@ def subscription_qos(offered: Sequence[Any], depth: int) -> Any:
         The publishers' profiles.
     depth : int
         Keep-last depth of the subscription.
+    best_effort : bool
+        Best effort even when every publisher is reliable.
     """
     from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
 
-    all_reliable = bool(offered) and all(p.reliability == QoSReliabilityPolicy.RELIABLE for p in offered)
+    all_reliable = not best_effort and bool(offered) and all(p.reliability == QoSReliabilityPolicy.RELIABLE for p in offered)
     all_latched = bool(offered) and all(p.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
         history=QoSHistoryPolicy.KEEP_LAST,
@@ -228,7 +234,12 @@ class Recorder(Node):
         stamp_of = stamp_reader(type_name, message_definition(type_name))
         is_clock = type_name == CLOCK_TYPE
 
+        # a sink that can say nobody listens (the live view without a client) skips the message early
+        active = getattr(self._writer, "active", None)
+
         def on_message(data: bytes, info: Any = None) -> None:
+            if active is not None and not is_clock and not active(key):
+                return
             t = stamp_of(data) if stamp_of is not None else None
             if t is None:
                 t = clock[0]
@@ -276,7 +287,7 @@ class Recorder(Node):
             self._skipped.add(name)
             return
         offered = [p.qos_profile for p in pubs]
-        qos = subscription_qos(offered, self._opts.depth)
+        qos = subscription_qos(offered, self._opts.depth, self._opts.best_effort)
         key = self._writer.add_topic(name, type_name, [qos_to_dict(p) for p in offered])
         self._subs[name] = self.create_subscription(msg_class, name, self._make_callback(key, type_name), qos, raw=True)
         self._sub_qos[name] = qos
@@ -477,7 +488,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.validate()
         if args.max_duration is not None and not args.max_duration > 0:
             raise BagArgumentError(f"--max-duration must be > 0 s, got {args.max_duration}")
-        writer = BagWriter(args.bag, compression=args.compression, chunk_size=args.chunk_size, flush_period=args.flush_period)
+        writer = BagWriter(args.bag, compression=args.compression, chunk_size=args.chunk_size, flush_period=args.flush_period,
+                           custom_data={LOG_CLOCK_KEY: "sim" if args.use_sim_time else "wall"})
     except (BagArgumentError, BagExistsError, OSError) as exc:
         print(f"biped-recorder: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
