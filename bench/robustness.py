@@ -72,7 +72,6 @@ The tables go to stdout (markdown); everything (each walk's d_k, s_k, fits, wall
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess

@@ -258,7 +258,7 @@ def compare(
     from biped_ros.launcher import ProcessGroup, describe_returncode
     from biped_ros.run_walking import NODE_MODULES
     from biped_ros.stamps import ns_from_stamp
-    from biped_ros.topics import command_topic, create_publisher, qos, sensor_topics, topic
+    from biped_ros.topics import command_topic, create_publisher, qos, sensor_topics
 
     sub = _subsystem(node)
     bag = open_bag(bag_path)

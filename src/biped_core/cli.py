@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .cli_text import STDOUT, add_json_argument, emit_json, plain
-from .errors import GaitFileError, NonFiniteError, ParameterError, RobotFell, StateShapeError
+from .errors import GaitFileError, NonFiniteError, ParameterError, StateShapeError
 from .subject import SubjectMismatchError
 from .gains import DEFAULT_K0, DEFAULT_K1
 

@@ -18,7 +18,7 @@ ground) and only downward crossings count. A fall stops the run with a reason.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 import pinocchio as pin

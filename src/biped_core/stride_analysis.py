@@ -42,7 +42,7 @@ import numpy as np
 
 from .dynamics import last_contact_force, stance_acceleration
 from .errors import StateShapeError, check_vector
-from .layout import NQ, NU, NX, Stance
+from .layout import NU, NX, Stance
 from .model import BipedModel
 from .simulate import HybridState, SimOptions, advance
 

@@ -71,7 +71,7 @@ from .conversions import MessageError, effort_command_to_msg, imu_from_msg, loca
 from .gain_parameters import GainParameters
 from .pinned import PinnedInputs
 from .read_only_parameters import declare_read_only
-from .stamps import ns_from_stamp, period_ns, seconds
+from .stamps import ns_from_stamp, period_ns
 from .topics import (
     GAIT_PHASE,
     HUMAN_JOINT_STATES,
