@@ -34,6 +34,13 @@ from .topics import message_class, qos
 _OK = 0
 #: Wall s after which an owed sample is given up (it was lost at the data reader: best effort).
 OWED_GIVE_UP = 0.05
+#: Keep-last depth of both readers of a pinned input. A keyless topic's reader history is shared by all
+#: its writers, so a foreign writer at the tick rate that lags and then bursts (the rogue of the intrusion
+#: tests answers every /gait/phase it hears, up to its own backlog of 10) could push the pinned writer's
+#: sample of the current tick out of a depth-10 history before it is taken: the tick would never be
+#: answered (a 50-step default run with that rogue fell into a lockstep timeout at step 33 on the loaded
+#: machine). 50 keeps room for the pinned writer's samples behind several such bursts.
+PINNED_DEPTH = 50
 #: Wall s: the spin timeout of a node's loop while a sample is owed.
 OWED_POLL = 5e-4
 
@@ -114,7 +121,7 @@ class PinnedSubscription:
         self._rcl, cu = _rcl()
         cls = message_class(topic.msg_type)
         check_for_type_support(cls)
-        profile = qos(best_effort=best_effort)
+        profile = qos(PINNED_DEPTH, best_effort=best_effort)
         with node.handle:
             self._data = _rclpy.Subscription(node.handle, cls, topic.name, profile.get_c_qos_profile())
         with self._data:
