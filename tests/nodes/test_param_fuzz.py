@@ -254,6 +254,7 @@ def node_with_capture(ctx, sub):
         real(u, stamp_ns, frame_id)
 
     node._publish = capture
+    node.shell._publish = capture  # the ROS-free shell holds the publish callback it was built with
     return node, sent
 
 
