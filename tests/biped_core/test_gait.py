@@ -97,6 +97,7 @@ def test_bad_gait_files_raise_typed_errors(tmp_path, gait):
         Gait.load(tmp_path / "bad_shape.npz")
 
 
+@pytest.mark.slow  # a design run of the SLSQP + Gauss-Newton stages (~1-3 min on 2 cores)
 def test_designer_reduces_the_residual_from_a_perturbed_guess(model, gait):
     """The design code itself runs in CI: from the shipped design perturbed by 1e-3, three Gauss-Newton
     polish iterations cut the equality residual by orders of magnitude."""
