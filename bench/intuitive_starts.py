@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -50,12 +49,6 @@ def parse_range(text: str, total: int) -> list[int]:
     return out
 
 
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
 
 def tune_all(indices, out_dir: Path) -> None:
     from biped_core.gait import Gait
@@ -66,7 +59,9 @@ def tune_all(indices, out_dir: Path) -> None:
     from bmi_tuner.intuitive import intuitive_starts
 
     starts = intuitive_starts()
-    commit = git_commit()  # the code this process imported (later commits do not change a running process)
+    from biped_core.provenance import git_commit
+
+    commit = git_commit() or "unknown"  # the code this process imported (later commits do not change a running process)
     todo = [i for i in indices if not (out_dir / f"{i:03d}.json").exists()]
     print(f"{len(indices) - len(todo)} of {len(indices)} starts already done in {out_dir}; tuning {len(todo)}", flush=True)
     if not todo:
@@ -108,9 +103,9 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
         print(f"wall time per start: median {np.median(walls):.0f} s, max {walls.max():.0f} s, total {walls.sum():.0f} s "
               f"(shared 2-core machine, under load)")
     if json_path:
-        from biped_core.provenance import run_meta
+        from biped_core.provenance import git_commit, run_meta
 
-        doc = {"benchmark": "intuitive_starts", "meta": run_meta(command="python bench/intuitive_starts.py --report"), "commit": git_commit(), "host": platform.node(), "cpus": os.cpu_count(),
+        doc = {"benchmark": "intuitive_starts", "meta": run_meta(command="python bench/intuitive_starts.py --report"), "commit": git_commit() or "unknown", "host": platform.node(), "cpus": os.cpu_count(),
                "load_avg_at_report": os.getloadavg(), "rho_ok": RHO_OK, "total_starts": total, "finished": len(recs),
                "not_tunable": len(recs) - len(tunable), "reached": len(ok), "tunable_finished": len(tunable),
                "wall_s_median": float(np.median(walls)) if len(walls) else None,

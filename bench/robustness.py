@@ -74,7 +74,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -84,6 +83,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from campaign import CampaignError, ResultsFile, add_arguments, identity_seed, job_key, pending, progress_line, run_jobs  # noqa: E402
+
+from biped_core.provenance import git_commit  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_JSON = REPO / "ros2_ws" / "out" / "robustness.json"
@@ -462,12 +463,6 @@ def linear_prediction(tuned_path, subject_path=None, gait_path=None) -> dict:
     return out
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-
 
 def build_parser():
     from biped_core.cli_text import plain
@@ -585,7 +580,7 @@ def main(argv=None) -> int:
           f"on {args.workers} processes)")
     meta = {
         "command": " ".join([sys.executable.split("/")[-1], "bench/robustness.py", *(argv if argv is not None else sys.argv[1:])]),
-        "git_commit": _git_commit(),
+        "git_commit": git_commit() or "unknown",
         "host": platform.node(),
         "cpus": os.cpu_count(),
         "complete": True,

@@ -114,12 +114,6 @@ def run_baseline(prob, time_limit):
     return xi, info
 
 
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench/sof_benchmark.py", description=__doc__.split("\n\n")[0])
@@ -159,10 +153,10 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"unknown method(s) {bad}; choose from {METHODS}")
     probs = load_problems([x for x in args.only.split(",") if x] or None)
-    from biped_core.provenance import run_meta
+    from biped_core.provenance import git_commit, run_meta
 
     meta = run_meta(command="python bench/sof_benchmark.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-    commit = git_commit()  # the code this process imports (a later commit does not change a running process)
+    commit = git_commit() or "unknown"  # the code this process imports (a later commit does not change a running process)
     dirty = subprocess.run(["git", "status", "--porcelain", "src"], cwd=REPO, capture_output=True, text=True).stdout.strip() != ""
     import bmi_tuner.baseline  # noqa: F401  (import cvxpy and scipy before the clocks start)
     import bmi_tuner.continuous  # noqa: F401

@@ -24,11 +24,12 @@ import datetime
 import json
 import os
 import platform
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from biped_core.provenance import git_commit  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "ros2_ws" / "out" / "subjects"
@@ -103,12 +104,6 @@ python bench/subjects_report.py collect && python bench/subjects_report.py rende
 """
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-
 
 def _read_json(path: Path):
     try:
@@ -157,7 +152,7 @@ def collect(args) -> int:
     from biped_core.poincare import jacobian, linearize_orbit
     from biped_core.subject import subject_or_default
 
-    doc = {"meta": {"command": "python bench/subjects_report.py collect", "git_commit": _git_commit(), "host": platform.node(),
+    doc = {"meta": {"command": "python bench/subjects_report.py collect", "git_commit": git_commit() or "unknown", "host": platform.node(),
                     "cpus": os.cpu_count(), "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")},
            "cases": {}}
     for key, case in CASES.items():
