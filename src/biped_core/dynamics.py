@@ -96,9 +96,11 @@ def stance_acceleration(
     q, dq = x[:NQ], x[NQ:]
     qp = ws.q_pin
     qp[_NB:] = q
-    J = pin.computeFrameJacobian(model.pin_model, ws.data, qp, model.foot_frame[stance], _LWA)[:3]
+    J = pin.computeFrameJacobian(model.pin_model, ws.data, qp, model.foot_frame[stance], _LWA)
     v = ws.v_pin
-    v[:_NB] = -J[:, _NB:] @ dq  # the pelvis velocity that keeps the stance foot still (pin_velocity)
+    # the pelvis velocity that keeps the stance foot still (pin_velocity): -(J_r dq), the same BLAS
+    # product as (-J_r) @ dq (negation is exact), without the negated copy of J_r
+    v[:_NB] = -(J[:3, _NB:].dot(dq))
     v[_NB:] = dq
     tau = ws.tau
     tau[_NB + 3 :] = u

@@ -17,6 +17,7 @@ ground) and only downward crossings count. A fall stops the run with a reason.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -188,12 +189,27 @@ def _pelvis_height(model, ws, q, stance):
     return -pin.updateFramePlacement(pm, data, model.foot_frame[stance]).translation[2]
 
 
-def _fall_check(model, ws, x, stance, opts, force):
-    if not np.isfinite(x).all():
+def _swing_height_and_stance_z(model, ws, q, stance, ground):
+    """(:func:`~biped_core.kinematics.swing_height`, z of the stance foot) from one forward kinematics:
+    the stance foot's z with the pelvis at the origin is minus :func:`_pelvis_height` at q (the same
+    Pinocchio calls on the same q, so the fall check need not repeat them)."""
+    pm, data = model.pin_model, ws.data
+    qp = ws.q_pin
+    qp[3:] = q
+    pin.forwardKinematics(pm, data, qp)
+    z_sw = pin.updateFramePlacement(pm, data, model.foot_frame[stance.other]).translation[2]
+    z_st = pin.updateFramePlacement(pm, data, model.foot_frame[stance]).translation[2]
+    return float(z_sw - z_st - ground), z_st
+
+
+def _fall_check(model, ws, x, stance, opts, force, pelvis_height=None):
+    """Why the robot has fallen at x ('' if it has not). ``pelvis_height`` (m): the value of
+    :func:`_pelvis_height` at x when the caller has it already (the same kinematics, evaluated once)."""
+    if not _finite(x):
         return "state became non-finite"
     if opts.check_normal_force and force[2] < 0:
         return f"normal force < 0 ({force[2]:.1f} N): the stance foot would lift off"
-    h = _pelvis_height(model, ws, x[:NQ], stance)
+    h = _pelvis_height(model, ws, x[:NQ], stance) if pelvis_height is None else pelvis_height
     if h < opts.min_pelvis_height * model.leg_length:
         return f"pelvis too low ({h:.3f} m above the stance foot)"
     return ""
@@ -372,12 +388,28 @@ class HybridState:
 
 
 def _rk4(model, ws, x, u, stance, h):
-    f = lambda xx: stance_rhs(model, ws, xx, u, stance, validate=False)  # noqa: E731
+    """One classical RK4 step of length h (s) of the stance flow under the held input u."""
+
+    def f(xx):  # stance_rhs without its validation and wrapper: (dq, ddq)
+        out = np.empty(NX)
+        out[:NQ] = xx[NQ:]
+        out[NQ:] = stance_acceleration(model, ws, xx, u, stance, validate=False)
+        return out
+
     k1 = f(x)
     k2 = f(x + 0.5 * h * k1)
     k3 = f(x + 0.5 * h * k2)
     k4 = f(x + h * k3)
     return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+_ZEROS = np.zeros(NX)
+
+
+def _finite(x: np.ndarray) -> bool:
+    """``np.isfinite(x).all()`` of a (18,) float vector in one BLAS call: x . 0 is NaN exactly when an
+    entry is NaN or +-inf (inf * 0 = NaN), and +-0 otherwise."""
+    return not math.isnan(x.dot(_ZEROS))
 
 
 @dataclass(frozen=True)
@@ -460,13 +492,14 @@ def advance_period(
         s_prev = memo[3]
     else:
         s_prev = swing_height(model, ws, x[:NQ], stance, ground)
+    z_stance = None  # the stance foot's height in the last swing-height evaluation at x (-pelvis height)
     lifted = state.lifted or s_prev > opts.lift_height
     while t < t_end - 1e-15:
         hh = min(h, t_end - t)
         xn = _rk4(model, ws, x, u, stance, hh)
-        if not np.isfinite(xn).all():
+        if not _finite(xn):
             return PeriodResult(HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, f"state became non-finite at t = {t:.4f} s")
-        s_new = swing_height(model, ws, xn[:NQ], stance, ground)
+        s_new, z_new = _swing_height_and_stance_z(model, ws, xn[:NQ], stance, ground)
         armed = lifted or t + hh - step_start >= opts.arm_time
         if armed and s_prev > 0 and s_new <= 0:
             # Secant/Brent touchdown on the RK4 step length from the current point.
@@ -497,7 +530,7 @@ def advance_period(
             step_start = t
             x_step_start = x
             ground = opts.ground(k)
-            s_prev = swing_height(model, ws, x[:NQ], stance, ground)
+            s_prev, z_stance = _swing_height_and_stance_z(model, ws, x[:NQ], stance, ground)
             lifted = s_prev > opts.lift_height
             if imp.impulse[2] <= 0:
                 return PeriodResult(HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, "non-positive impact impulse")
@@ -509,11 +542,12 @@ def advance_period(
                 f"swing foot below the ground at lift-off (step {k}, scuffing)",
             )
         lifted = lifted or armed or s_new > opts.lift_height
-        t, x, s_prev = t + hh, xn, s_new
+        t, x, s_prev, z_stance = t + hh, xn, s_new, z_new
     new_state = HybridState(t_end, x, stance, k, step_start, foot_world, x_step_start, lifted)
     ws.swing_memo = (x[:NQ].tobytes(), stance, ground, s_prev)  # s_prev is s(x) here
     ddq = stance_acceleration(model, ws, x, u, stance, validate=False)  # for the contact force of the fall check
-    reason = _fall_check(model, ws, x, stance, opts, last_contact_force(ws))
+    pelvis = None if z_stance is None else -z_stance
+    reason = _fall_check(model, ws, x, stance, opts, last_contact_force(ws), pelvis)
     if not reason and t_end - step_start > opts.max_step_time:
         reason = f"no impact within {opts.max_step_time} s (step {k})"
     return PeriodResult(new_state, impacts, reason, ddq)
