@@ -16,6 +16,13 @@ faster, never different. ``tests/nodes/test_cdr.py`` checks the views against rc
 
 This is the project's one CDR decoder: the nodes' raw subscriptions (:func:`decoder`) and the bag
 reader (:mod:`biped_bag.run_reader`) both use it.
+
+The writers (:class:`JointStateWriter`, :class:`ImuWriter`, :class:`ClockWriter`) go the other way for
+the simulator's per-tick messages: the CDR bytes of a message whose layout is fixed for the run (names,
+array lengths, frame id, covariances), built once, with writable float64 views at the offsets of its
+numbers; per tick the node writes the numbers and the stamp and publishes the bytes (rclpy's
+``publish(bytes)``: no Python message to fill, no conversion to the C struct, ~3x cheaper per message).
+The padding bytes are zeros; ``tests/nodes/test_cdr.py`` checks the bytes against rclpy's own messages.
 """
 
 from __future__ import annotations
@@ -187,6 +194,110 @@ def _decode_imu(buf) -> ImuView:
     ac = _D9.unpack_from(buf, off + 224)
     _end(buf, off + 296)
     return ImuView(header, q, oc, w, wc, a, ac)
+
+
+# --- writers: fixed-layout messages refilled in place -----------------------------------------------------
+
+
+class _Writer:
+    """A growing CDR buffer (the encapsulation header first) with the helpers the writers build with."""
+
+    def __init__(self):
+        self._buf = bytearray(b"\x00\x01\x00\x00")  # little-endian CDR, no options
+
+    def _pad(self, n: int) -> None:
+        self._buf += bytes(_align(len(self._buf), n) - len(self._buf))
+
+    def _u32(self, v: int) -> None:
+        self._pad(4)
+        self._buf += _U32.pack(v)
+
+    def _string(self, text: str) -> None:
+        raw = text.encode("utf-8") + b"\x00"
+        self._u32(len(raw))
+        self._buf += raw
+
+    def _header(self, frame_id: str) -> None:
+        self._buf += bytes(8)  # stamp: sec, nanosec (written per message)
+        self._string(frame_id)
+
+    def _doubles(self, n: int, *, sequence: bool) -> int:
+        """Room for n float64 (a sequence: its length first); returns the offset of the first."""
+        if sequence:
+            self._u32(n)
+        if not n:
+            return len(self._buf)
+        self._pad(8)
+        off = len(self._buf)
+        self._buf += bytes(8 * n)
+        return off
+
+    def _view(self, off: int, n: int):
+        import numpy as np
+
+        return np.frombuffer(self._buf, dtype=np.float64, count=n, offset=off)
+
+    def _done(self) -> None:
+        self._pad(4)  # the transport's granularity
+        self._buf = bytearray(self._buf)  # no further growth: the views below stay valid
+
+    def to_bytes(self, stamp_ns: int | None = None) -> bytes:
+        """The message's CDR bytes, with ``header.stamp`` set to ``stamp_ns`` (ns) when given."""
+        if stamp_ns is not None:
+            _STAMP.pack_into(self._buf, _HDR, *divmod(int(stamp_ns), 1_000_000_000))
+        return bytes(self._buf)
+
+
+class JointStateWriter(_Writer):
+    """CDR bytes of a ``sensor_msgs/JointState`` with fixed ``names``, array lengths and ``frame_id``.
+
+    Attributes
+    ----------
+    position, velocity, effort : (n,) float64 arrays
+        Writable views into the bytes (length ``n_position`` ... ; empty arrays for length 0).
+    """
+
+    def __init__(self, names, n_position: int, n_velocity: int, n_effort: int, frame_id: str = ""):
+        super().__init__()
+        self._header(frame_id)
+        self._u32(len(names))
+        for name in names:
+            self._string(name)
+        offs = [(self._doubles(n, sequence=True), n) for n in (n_position, n_velocity, n_effort)]
+        self._done()
+        self.position, self.velocity, self.effort = (self._view(off, n) for off, n in offs)
+
+
+class ImuWriter(_Writer):
+    """CDR bytes of a ``sensor_msgs/Imu`` with a fixed ``frame_id`` and covariances ((9,) row-major each).
+
+    Attributes
+    ----------
+    orientation : (4,) float64 array
+        x, y, z, w (writable view into the bytes); likewise ``angular_velocity`` and
+        ``linear_acceleration`` (3,).
+    """
+
+    def __init__(self, frame_id: str, orientation_covariance, angular_velocity_covariance, linear_acceleration_covariance):
+        super().__init__()
+        self._header(frame_id)
+        offs = []
+        for n in (4, 3, 3):  # orientation, angular velocity, linear acceleration, each with its covariance
+            offs += [(self._doubles(n, sequence=False), n), (self._doubles(9, sequence=False), 9)]
+        self._done()
+        v = [self._view(off, n) for off, n in offs]
+        self.orientation, self.angular_velocity, self.linear_acceleration = v[0], v[2], v[4]
+        for view, cov in zip((v[1], v[3], v[5]), (orientation_covariance, angular_velocity_covariance, linear_acceleration_covariance)):
+            view[:] = cov
+
+
+class ClockWriter(_Writer):
+    """CDR bytes of a ``rosgraph_msgs/Clock`` (its one field is the time: :meth:`to_bytes` sets it)."""
+
+    def __init__(self):
+        super().__init__()
+        self._buf += bytes(8)
+        self._done()
 
 
 #: ``msg_type`` -> decoder of its CDR bytes (the inner functions: the wrapper's error translation
