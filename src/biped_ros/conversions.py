@@ -114,13 +114,23 @@ def joint_state_msg(names, position=(), velocity=(), effort=(), *, stamp_ns: int
         _set_stamp(msg.header, stamp_ns)
     if msg.header.frame_id != frame_id:
         msg.header.frame_id = frame_id
-    if len(position) or len(msg.position):
-        msg.position = _f64(position)
-    if len(velocity) or len(msg.velocity):
-        msg.velocity = _f64(velocity)
-    if len(effort) or len(msg.effort):
-        msg.effort = _f64(effort)
+    _fill(msg, "position", position)
+    _fill(msg, "velocity", velocity)
+    _fill(msg, "effort", effort)
     return msg
+
+
+def _fill(msg, field: str, values) -> None:
+    """Set the float64[] ``field`` of ``msg`` to ``values`` bit for bit: written into the message's own
+    array when the length is the same (no new array, no setter: a reused message costs one copy), else
+    a new array. An array empty in both the message and ``values`` is left as it is."""
+    arr = getattr(msg, field)
+    n = len(values)
+    if n == len(arr):
+        if n:
+            np.frombuffer(arr, dtype=np.float64)[:] = values
+    else:
+        setattr(msg, field, _f64(values))
 
 
 # --- local joint states --------------------------------------------------------------------------
@@ -331,6 +341,72 @@ def combine_commands(commands: dict) -> np.ndarray:
     return u
 
 
+# --- the simulator's per-tick messages as CDR bytes --------------------------------------------------
+#
+# The same fields as the *_to_msg functions above, written into a biped_bag.cdr writer built once per
+# topic (fixed names, lengths, frame id); each returns the bytes to publish. Float64 values are copied
+# bit for bit, as above (tests/nodes/test_cdr.py compares them with the messages).
+
+
+def local_joint_state_writer(subsystem: Subsystem):
+    """The writer of ``subsystem``'s joint-state topic (:func:`local_joint_state_to_cdr`)."""
+    from biped_bag.cdr import JointStateWriter
+
+    return JointStateWriter(subsystem.coordinate_names, subsystem.nq, subsystem.nq, 0)
+
+
+def local_joint_state_to_cdr(writer, q, dq, *, stamp_ns: int) -> bytes:
+    """:func:`local_joint_state_to_msg` as CDR bytes."""
+    writer.position[:] = q
+    writer.velocity[:] = dq
+    return writer.to_bytes(stamp_ns)
+
+
+def phase_writer():
+    """The writer of ``/gait/phase`` (:func:`phase_to_cdr`)."""
+    from biped_bag.cdr import JointStateWriter
+
+    return JointStateWriter((PHASE_NAME,), 1, 1, 1)
+
+
+def phase_to_cdr(writer, phase: PhaseMeasurement, *, stamp_ns: int) -> bytes:
+    """:func:`phase_to_msg` as CDR bytes."""
+    writer.position[0] = phase.theta
+    writer.velocity[0] = phase.dtheta
+    writer.effort[0] = float(int(phase.stance))
+    return writer.to_bytes(stamp_ns)
+
+
+def imu_writer(frame_id: str, covariance: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+    """The writer of a thigh IMU topic (:func:`imu_to_cdr`); ``covariance`` as in :func:`imu_to_msg`."""
+    from biped_bag.cdr import ImuWriter
+
+    return ImuWriter(frame_id, *(np.diag([float(var)] * 3).ravel() for var in covariance))
+
+
+def imu_to_cdr(writer, reading: ImuReading, *, stamp_ns: int) -> bytes:
+    """:func:`imu_to_msg` as CDR bytes."""
+    writer.orientation[:] = reading.quaternion_xyzw
+    writer.angular_velocity[:] = reading.angular_velocity
+    writer.linear_acceleration[:] = reading.linear_acceleration
+    return writer.to_bytes(stamp_ns)
+
+
+def state_writer():
+    """The writer of ``/biped/state`` (:func:`state_to_cdr`)."""
+    from biped_bag.cdr import JointStateWriter
+
+    return JointStateWriter(STATE_NAMES, NQ + 1, NQ + 1, 0)
+
+
+def state_to_cdr(writer, x, stance: Stance, *, stamp_ns: int) -> bytes:
+    """:func:`state_to_msg` as CDR bytes."""
+    writer.position[:NQ] = x[:NQ]
+    writer.position[NQ] = float(int(stance))
+    writer.velocity[:NQ] = x[NQ:]
+    return writer.to_bytes(stamp_ns)
+
+
 # --- ground truth ----------------------------------------------------------------------------------
 
 
@@ -340,6 +416,18 @@ def state_to_msg(x, stance: Stance, *, stamp_ns: int, out=None):
 
     ``out``: a message of an earlier call to fill in place (see :func:`joint_state_msg`)."""
     x = np.asarray(x, dtype=np.float64)
+    if out is not None and len(out.position) == NQ + 1 and len(out.velocity) == NQ + 1 and not len(out.effort):
+        # refill in place: the arrays of the message itself (what joint_state_msg does, without the temporaries)
+        _set_stamp(out.header, stamp_ns)
+        if out.header.frame_id:
+            out.header.frame_id = ""
+        pos = np.frombuffer(out.position, dtype=np.float64)
+        pos[:NQ] = x[:NQ]
+        pos[NQ] = float(int(stance))
+        vel = np.frombuffer(out.velocity, dtype=np.float64)
+        vel[:NQ] = x[NQ:]
+        vel[NQ] = 0.0
+        return out
     q = np.empty(NQ + 1)
     q[:NQ] = x[:NQ]
     q[NQ] = float(int(stance))

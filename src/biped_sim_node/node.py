@@ -38,12 +38,14 @@ from biped_core.scheduler import LockstepTimeout, StartupTimeout, TickScheduler,
 from biped_core.simulate import HybridState, SimOptions
 from biped_core.visual import head_length, robot_geometry
 from biped_ros import graph
-from biped_ros.conversions import MessageError, effort_command_from_msg, imu_to_msg, local_joint_state_to_msg, phase_to_msg, state_to_msg
+from biped_bag.cdr import ClockWriter
+from biped_ros import conversions as C
+from biped_ros.conversions import MessageError, effort_command_from_msg
 from biped_ros.markers import RobotMarkers
 from biped_ros.pinned import OWED_POLL, PinnedInputs
 from biped_ros.read_only_parameters import declare_read_only
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
-from biped_ros.stamps import clock_msg, ns_from_stamp, seconds
+from biped_ros.stamps import ns_from_stamp, seconds
 from biped_ros.summary import COMPLETED, FELL, INTERRUPTED, TIMEOUT, RunSummary, deviation_from
 from biped_ros import topics as T
 
@@ -56,7 +58,6 @@ EXIT_TIMEOUT = 3
 #: controllers' readers finish matching); after the last tick; at most waiting for the listeners' acks.
 SETTLE_TIME, LINGER, FLUSH_TIMEOUT = 0.2, 0.1, 3.0
 _SUBSYSTEM_OF = {T.COMMAND_TOPIC[sub.name].name: sub for sub in SUBSYSTEMS}
-_SENSORS = (T.HUMAN_JOINT_STATES, T.GAIT_PHASE, T.PROSTHESIS_JOINT_STATES, T.IMU_LEFT_THIGH, T.IMU_RIGHT_THIGH)
 
 
 class BipedSimNode(Node):
@@ -77,9 +78,13 @@ class BipedSimNode(Node):
         self._pubs = {t.name: T.create_publisher(self, t, depth) for t in T.SIM_PUBLISHED}
         self._markers = RobotMarkers(head_length(self.model), s.trace_length) if s.marker_every else None
         self._marker_ws = self.model.create_workspace()  # the markers never touch the plant's scratch memory
-        self._msgs: dict = {}  # the messages of the last tick, refilled in place
-        self._clock_msg = clock_msg(0)  # likewise /clock (only its stamp changes)
-        self._frame_id = {leg: self.model.pin_model.frames[self.model.thigh_frame[leg]].name for leg in Stance}
+        frame_id = {leg: self.model.pin_model.frames[self.model.thigh_frame[leg]].name for leg in Stance}
+        cov = s.noise.variances
+        self._writers = {  # the per-tick messages, refilled in place (biped_bag.cdr)
+            T.HUMAN_JOINT_STATES.name: C.local_joint_state_writer(HUMAN), T.PROSTHESIS_JOINT_STATES.name: C.local_joint_state_writer(PROSTHESIS),
+            T.GAIT_PHASE.name: C.phase_writer(), T.IMU_LEFT_THIGH.name: C.imu_writer(frame_id[Stance.LEFT], cov),
+            T.IMU_RIGHT_THIGH.name: C.imu_writer(frame_id[Stance.RIGHT], cov), T.BIPED_STATE.name: C.state_writer(), T.CLOCK.name: ClockWriter(),
+        }  # fmt: skip
         self.scheduler = TickScheduler(
             s.mode, s.period_ns, {sub.name: sub.nu for sub in SUBSYSTEMS}, self._publish_tick, self._step,
             node_of=T.NODE_OF_SUBSYSTEM, topic_of={k: t.name for k, t in T.COMMAND_TOPIC.items()},
@@ -127,26 +132,18 @@ class BipedSimNode(Node):
     # --- ticks ------------------------------------------------------------------------------------
 
     def _publish_tick(self, tick: int | None = None) -> None:
-        """Sense and publish tick k: the controllers' inputs first, then /clock and the ground truth."""
+        """Sense and publish tick k: the controllers' inputs first, then /clock and the ground truth
+        (each as the CDR bytes of a writer built once: :mod:`biped_bag.cdr`)."""
         ns = (self.scheduler.tick if tick is None else tick) * self.period_ns
         f = self.plant.sense()
-        buf, cov, fid = self._msgs, self.settings.noise.variances, self._frame_id
-        out = dict(zip((t.name for t in _SENSORS), (
-            local_joint_state_to_msg(HUMAN, f.human.q, f.human.dq, stamp_ns=ns, out=buf.get(T.HUMAN_JOINT_STATES.name)),
-            phase_to_msg(f.phase, stamp_ns=ns, out=buf.get(T.GAIT_PHASE.name)),
-            local_joint_state_to_msg(PROSTHESIS, f.prosthesis_q, f.prosthesis_dq, stamp_ns=ns, out=buf.get(T.PROSTHESIS_JOINT_STATES.name)),
-            imu_to_msg(f.imu[Stance.LEFT], stamp_ns=ns, frame_id=fid[Stance.LEFT], covariance=cov, out=buf.get(T.IMU_LEFT_THIGH.name)),
-            imu_to_msg(f.imu[Stance.RIGHT], stamp_ns=ns, frame_id=fid[Stance.RIGHT], covariance=cov, out=buf.get(T.IMU_RIGHT_THIGH.name)),
-        )))  # fmt: skip
-        pub = self._pubs
-        for name, msg in out.items():  # publishing serializes at once: the messages are reused next tick
-            pub[name].publish(msg)
-        clock = self._clock_msg.clock
-        clock.sec, clock.nanosec = divmod(ns, 1_000_000_000)
-        pub[T.CLOCK.name].publish(self._clock_msg)
-        out[T.BIPED_STATE.name] = state_to_msg(self.state.x, self.state.stance, stamp_ns=ns, out=buf.get(T.BIPED_STATE.name))
-        pub[T.BIPED_STATE.name].publish(out[T.BIPED_STATE.name])
-        self._msgs = out
+        w, pub = self._writers, self._pubs
+        pub[T.HUMAN_JOINT_STATES.name].publish(C.local_joint_state_to_cdr(w[T.HUMAN_JOINT_STATES.name], f.human.q, f.human.dq, stamp_ns=ns))
+        pub[T.GAIT_PHASE.name].publish(C.phase_to_cdr(w[T.GAIT_PHASE.name], f.phase, stamp_ns=ns))
+        pub[T.PROSTHESIS_JOINT_STATES.name].publish(C.local_joint_state_to_cdr(w[T.PROSTHESIS_JOINT_STATES.name], f.prosthesis_q, f.prosthesis_dq, stamp_ns=ns))
+        for leg, t in ((Stance.LEFT, T.IMU_LEFT_THIGH), (Stance.RIGHT, T.IMU_RIGHT_THIGH)):
+            pub[t.name].publish(C.imu_to_cdr(w[t.name], f.imu[leg], stamp_ns=ns))
+        pub[T.CLOCK.name].publish(w[T.CLOCK.name].to_bytes(ns))
+        pub[T.BIPED_STATE.name].publish(C.state_to_cdr(w[T.BIPED_STATE.name], self.state.x, self.state.stance, stamp_ns=ns))
         if self.marker_every and (ns // self.period_ns) % self.marker_every == 0:
             self._publish_markers(ns)
 
@@ -188,7 +185,7 @@ class BipedSimNode(Node):
         try:
             self.scheduler.run(spin_once)
             ns = self.scheduler.tick_ns
-            self._pubs[T.BIPED_STATE.name].publish(state_to_msg(self.state.x, self.state.stance, stamp_ns=ns))
+            self._pubs[T.BIPED_STATE.name].publish(C.state_to_cdr(self._writers[T.BIPED_STATE.name], self.state.x, self.state.stance, stamp_ns=ns))
             if self.marker_every:
                 self._publish_markers(ns)
             graph.wait_until(lambda: False, spin_once, LINGER)  # the last messages out, stragglers in

@@ -103,3 +103,51 @@ def test_conversions_accept_the_views():
     a, b = conv.imu_from_msg(cdr.decode_imu(serialize_message(imu))), conv.imu_from_msg(imu)
     for f in ("quaternion_xyzw", "angular_velocity", "linear_acceleration"):
         assert np.array_equal(getattr(a, f), getattr(b, f))
+
+
+def _canon(value):
+    """A comparable form of an rclpy message: nested fields, float64 values as their bytes (NaN included)."""
+    if hasattr(value, "get_fields_and_field_types"):
+        return {f: _canon(getattr(value, f)) for f in value.get_fields_and_field_types()}
+    if isinstance(value, float):
+        return _bits([value])
+    if isinstance(value, (str, int)):
+        return value
+    items = list(value)
+    return _bits(items) if items and isinstance(items[0], float) else tuple(items)
+
+
+def _same_message(a, b) -> bool:
+    return _canon(a) == _canon(b)
+
+
+def test_writers_give_the_messages_of_the_conversions():
+    """The simulator's per-tick bytes (conversions.*_to_cdr on biped_bag.cdr writers, refilled every
+    time) deserialize to exactly the messages of conversions.*_to_msg, for awkward floats and stamps."""
+    from rosgraph_msgs.msg import Clock
+
+    from biped_core.kinematics import ImuReading
+    from biped_core.layout import HUMAN, NX, PROSTHESIS, Stance
+    from biped_core.measurements import PhaseMeasurement
+    from biped_ros import conversions as conv
+    from biped_ros.stamps import clock_msg
+
+    r = random.Random(11)
+    js = {sub.name: conv.local_joint_state_writer(sub) for sub in (HUMAN, PROSTHESIS)}
+    ph, st, clock = conv.phase_writer(), conv.state_writer(), cdr.ClockWriter()
+    imu = {cov: conv.imu_writer("left_thigh", cov) for cov in ((0.0, 0.0, 0.0), (1e-4, 2.5e-3, 0.01))}
+    for _ in range(300):
+        ns = r.randint(0, 2**31 * 10**9 - 1)
+        for sub in (HUMAN, PROSTHESIS):
+            q, dq = [_float(r) for _ in range(sub.nq)], [_float(r) for _ in range(sub.nq)]
+            got = deserialize_message(conv.local_joint_state_to_cdr(js[sub.name], q, dq, stamp_ns=ns), JointState)
+            assert _same_message(got, conv.local_joint_state_to_msg(sub, q, dq, stamp_ns=ns))
+        phase = PhaseMeasurement(r.uniform(-1, 1), r.uniform(-5, 5), r.choice(list(Stance)))
+        assert _same_message(deserialize_message(conv.phase_to_cdr(ph, phase, stamp_ns=ns), JointState), conv.phase_to_msg(phase, stamp_ns=ns))
+        x, stance = np.array([_float(r) for _ in range(NX)]), r.choice(list(Stance))
+        assert _same_message(deserialize_message(conv.state_to_cdr(st, x, stance, stamp_ns=ns), JointState), conv.state_to_msg(x, stance, stamp_ns=ns))
+        reading = ImuReading(np.array([_float(r) for _ in range(4)]), np.array([_float(r) for _ in range(3)]), np.array([_float(r) for _ in range(3)]))
+        for cov, w in imu.items():
+            got = deserialize_message(conv.imu_to_cdr(w, reading, stamp_ns=ns), Imu)
+            assert _same_message(got, conv.imu_to_msg(reading, stamp_ns=ns, frame_id="left_thigh", covariance=cov))
+        assert deserialize_message(clock.to_bytes(ns), Clock) == clock_msg(ns)
