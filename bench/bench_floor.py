@@ -11,8 +11,13 @@ tick replaced by a busy wait of ``--sim-work-us`` (to see how the simulator's ow
 ``--pinned`` alternates each variant with the nodes' pinned inputs (:mod:`biped_ros.pinned`: a data and
 a wake-up reader per input topic, the GID checked per message), to show what pinning costs the transport.
 
-Usage: ``python bench/bench_floor.py [--runs 3] [--ticks 2000] [--sim-work-us 0 300] [--pinned]`` (after
-``source ros2_ws/bootstrap.sh``). The load average is printed first.
+``--executor`` runs the round trip with other ways of waiting for the messages, alternating: ``events``
+(:func:`biped_ros.spin.make_executor`, the nodes' executor, the default), ``single`` (rclpy's
+``SingleThreadedExecutor``) and ``waitset`` (no executor: each process waits on one rcl wait set holding
+its input subscriptions and takes the messages itself).
+
+Usage: ``python bench/bench_floor.py [--runs 3] [--ticks 2000] [--sim-work-us 0 300] [--pinned]
+[--executor events single waitset]`` (after ``source ros2_ws/bootstrap.sh``). The load average is printed first.
 """
 
 from __future__ import annotations
@@ -68,11 +73,50 @@ def _set(header, ns):
     header.stamp.sec, header.stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
-def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False) -> None:
+EXECUTORS = ("events", "single", "waitset")
+
+
+def _executor(style: str):
+    """The executor of a process of the round trip (None for ``waitset``: the process waits itself)."""
+    from biped_ros.spin import make_executor
+
+    if style == "events":
+        return make_executor()
+    if style == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor()
+    return None
+
+
+def _waiter(node, subs):
+    """``wait(timeout s)``: wait on one rcl wait set for any of the rclpy subscriptions ``subs``, then
+    take every message they hold and call each one's callback (the ``waitset`` style: no executor)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
+    handles = [(s.handle, s.msg_type, s.raw, s.callback) for s in subs]
+
+    def wait(timeout: float) -> None:
+        ws.clear_entities()
+        for h, *_ in handles:
+            ws.add_subscription(h)
+        ws.wait(int(timeout * 1e9))
+        for h, cls, raw, cb in handles:
+            while True:
+                with h:
+                    got = h.take_message(cls, raw)
+                if got is None:
+                    break
+                cb(got[0])
+
+    return wait
+
+
+def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: str = "events") -> None:
     import rclpy
 
     from biped_ros import topics as T
-    from biped_ros.spin import make_executor
 
     rclpy.init()
     node = rclpy.create_node(T.SIM_NODE)
@@ -99,19 +143,27 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False) -> None:
 
         def poll():
             return 0.05
-    ex = make_executor()
-    ex.add_node(node)
+    ex = _executor(style)
+    if ex is None:  # waitset: this process waits on its command subscriptions itself
+        if pinned:
+            raise SystemExit("floor sim: --pinned runs with an executor (the wake-up readers are callbacks)")
+        spin = _waiter(node, subs)
+    else:
+        ex.add_node(node)
+
+        def spin(timeout):
+            ex.spin_once(timeout_sec=timeout)
     sensor = {t.name for n in T.CONTROLLER_NODES for t in T.sensor_topics(n)}
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
+        spin(0.05)
         if all(pubs[n].get_subscription_count() >= 1 for n in sensor) and all(s.get_publisher_count() >= 1 for s in subs):
             break
     else:
         raise SystemExit("floor sim: the controllers did not appear")
     t_settle = time.monotonic() + 0.5
     while time.monotonic() < t_settle:
-        ex.spin_once(timeout_sec=0.05)
+        spin(0.05)
     msgs, clock, state_msg, markers = _sim_messages()
     work_s = work_us * 1e-6
 
@@ -137,7 +189,7 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False) -> None:
         ns = k * PERIOD_NS
         t_wait = time.monotonic() + 5.0
         while not all(answers.get(t.name) == ns for t in T.COMMAND_TOPIC.values()):
-            ex.spin_once(timeout_sec=poll())
+            spin(poll())
             if time.monotonic() > t_wait:
                 raise SystemExit(f"floor sim: no answers to tick {k}")
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -147,7 +199,7 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False) -> None:
     rclpy.try_shutdown()
 
 
-def run_controller(name: str, pinned: bool = False) -> None:
+def run_controller(name: str, pinned: bool = False, style: str = "events") -> None:
     import signal
 
     import rclpy
@@ -155,7 +207,6 @@ def run_controller(name: str, pinned: bool = False) -> None:
     from biped_core.layout import HUMAN, PROSTHESIS
     from biped_ros import topics as T
     from biped_ros.conversions import effort_command_to_msg
-    from biped_ros.spin import make_executor
     from biped_ros.sync import StampSync
 
     stop = []
@@ -182,16 +233,24 @@ def run_controller(name: str, pinned: bool = False) -> None:
                               expected={t.name: t.publisher for t in topics}, allow_sole=True)  # fmt: skip
         node.create_timer(0.01, inputs.poll)  # what the controller node's watchdog does: samples a wake-up missed
     else:
-        _sync = StampSync(node, T.sensor_topics(name), on_tick)  # noqa: F841 - keeps the subscriptions
-    ex = make_executor()
-    ex.add_node(node)
+        sync = StampSync(node, T.sensor_topics(name), on_tick)
+    ex = _executor(style)
+    if ex is None:
+        if pinned:
+            raise SystemExit("floor controller: --pinned runs with an executor (the wake-up readers are callbacks)")
+        spin = _waiter(node, sync.subscriptions)
+    else:
+        ex.add_node(node)
+
+        def spin(timeout):
+            ex.spin_once(timeout_sec=timeout)
     while rclpy.ok() and not stop:
-        ex.spin_once(timeout_sec=0.1)
+        spin(0.1)
     node.destroy_node()
     rclpy.try_shutdown()
 
 
-def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False) -> dict:
+def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: str = "events") -> dict:
     from biped_ros.launcher import ProcessGroup
     from biped_ros.topics import CONTROLLER_NODES
 
@@ -202,9 +261,10 @@ def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False) -> dict:
     me = os.path.abspath(__file__)
     with ProcessGroup(env, grace=3.0) as group:
         for name in CONTROLLER_NODES:
-            group.start(name, [sys.executable, me, "--role", name, *(["--pinned"] if pinned else [])], log_path=os.path.join(tmp, f"{name}.log"))
+            group.start(name, [sys.executable, me, "--role", name, "--executor", style, *(["--pinned"] if pinned else [])],
+                        log_path=os.path.join(tmp, f"{name}.log"))
         sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out,
-                                  *(["--pinned"] if pinned else [])], log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
+                                  "--executor", style, *(["--pinned"] if pinned else [])], log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
         sim.process.wait(timeout=600)
         group.stop_all()
     if not os.path.exists(out):
@@ -220,30 +280,32 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--sim-work-us", type=float, nargs="+", default=[0.0], help="busy wait per tick in the simulator, us (0)")
     ap.add_argument("--pinned", action="store_true", help="also runs with the nodes' pinned inputs (biped_ros.pinned), alternating")
+    ap.add_argument("--executor", nargs="+", choices=EXECUTORS, default=["events"],
+                    help="how each process waits for its messages, alternating (events: the nodes' executor)")
     ap.add_argument("--role", default="", help=argparse.SUPPRESS)
     ap.add_argument("--work-us", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.role == "sim":
-        run_sim(args.ticks, args.work_us, args.out, args.pinned)
+        run_sim(args.ticks, args.work_us, args.out, args.pinned, args.executor[0])
         return
     if args.role:
-        run_controller(args.role, args.pinned)
+        run_controller(args.role, args.pinned, args.executor[0])
         return
     print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
-    variants = [(w, p) for w in args.sim_work_us for p in ((False, True) if args.pinned else (False,))]
+    variants = [(w, p, e) for w in args.sim_work_us for e in args.executor for p in ((False, True) if args.pinned and e != "waitset" else (False,))]
     results = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
         for r in range(args.runs):
-            for w, pin in variants:  # alternate, so that the machine's load hits every variant alike
-                res = one_run(args.ticks, w, tmp, pin)
+            for w, pin, ex in variants:  # alternate, so that the machine's load hits every variant alike
+                res = one_run(args.ticks, w, tmp, pin, ex)
                 wps = res["wall_s"] / (res["ticks"] * PERIOD_NS * 1e-9)
-                results[(w, pin)].append(wps)
-                print(f"run {r + 1}, simulator busy wait {w:g} us per tick{', pinned inputs' if pin else ''}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
+                results[(w, pin, ex)].append(wps)
+                print(f"run {r + 1}, {ex}, simulator busy wait {w:g} us per tick{', pinned inputs' if pin else ''}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
                       f"{wps:.2f} wall s per sim s ({res['wall_s'] / res['ticks'] * 1e3:.3f} ms per tick; "
                       f"simulator process CPU {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f} ms per tick)")  # fmt: skip
-    for (w, pin), rows in results.items():
-        print(f"empty lockstep round trip, simulator busy wait {w:g} us{', pinned inputs' if pin else ''}: median {np.median(rows):.2f} wall s per sim s "
+    for (w, pin, ex), rows in results.items():
+        print(f"empty lockstep round trip, {ex}, simulator busy wait {w:g} us{', pinned inputs' if pin else ''}: median {np.median(rows):.2f} wall s per sim s "
               f"(min {min(rows):.2f}, max {max(rows):.2f}, {len(rows)} runs)")  # fmt: skip
 
 

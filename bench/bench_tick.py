@@ -10,7 +10,11 @@ Publishing, taking and the wake-ups of the three processes are not in here (``be
 measures those: the empty round trip), nor the cache misses of three processes sharing two cores (in
 the graph each piece takes 2-3x these figures; see ``bench/bench_lockstep.py``).
 
-Usage: ``python bench/bench_tick.py [--ticks 2000]`` (after ``source ros2_ws/bootstrap.sh``).
+``--clock cpu`` times each piece with the thread's CPU clock (``time.thread_time``) instead of the wall
+clock: on a loaded machine that is the work itself, without the time spent waiting for a core.
+
+Usage: ``python bench/bench_tick.py [--ticks 2000] [--clock wall|cpu] [--json FILE]`` (after
+``source ros2_ws/bootstrap.sh``).
 """
 
 from __future__ import annotations
@@ -34,9 +38,11 @@ PIECES = (
     ("prosthesis: measurement + command", "prosthesis"),
     ("controllers: command messages (2)", "cmd_msgs"),
 )
+#: The pieces the simulator does per tick.
+SIM_KEYS = ("sense", "to_msgs", "state_msg", "from_cmd", "advance")
 
 
-def run(ticks: int) -> dict:
+def run(ticks: int, clock=time.perf_counter) -> dict:
     from rclpy.serialization import deserialize_message, serialize_message  # noqa: F401 - message types load
 
     from biped_core.gains_io import load_gains_yaml
@@ -58,7 +64,6 @@ def run(ticks: int) -> dict:
 
     def loop(n, record):
         plant, buf = Plant(model, HybridState(0.0, x0.copy(), Stance.RIGHT), 1e-3), {}
-        clock = time.perf_counter
         for k in range(n):
             ns = k * 1_000_000
             state = plant.state
@@ -104,14 +109,27 @@ def run(ticks: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ticks", type=int, default=2000)
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="wall: time.perf_counter; cpu: time.thread_time")
+    ap.add_argument("--json", metavar="FILE", help="write the p50 per piece (us), the commit and the load to FILE")
     args = ap.parse_args()
-    print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
-    t = run(args.ticks)
+    load = os.getloadavg()
+    print(f"load average (1, 5, 15 min): {load}; cores: {os.cpu_count()}; clock: {args.clock}")
+    t = run(args.ticks, time.thread_time if args.clock == "cpu" else time.perf_counter)
     print(f"{'piece':36s} {'p50 us':>8s} {'p90 us':>8s}")
     for label, key in PIECES:
         print(f"{label:36s} {np.median(t[key]) * 1e6:8.1f} {np.percentile(t[key], 90) * 1e6:8.1f}")
-    sim = sum(np.median(t[k]) for k in ("sense", "to_msgs", "state_msg", "from_cmd", "advance"))
+    sim = sum(np.median(t[k]) for k in SIM_KEYS)
     print(f"{'simulator, sum of p50':36s} {sim * 1e6:8.1f}")
+    if args.json:
+        import json
+
+        from biped_core.provenance import git_commit
+
+        p50 = {key: float(np.median(t[key]) * 1e6) for _, key in PIECES}
+        p50["simulator"] = float(sim * 1e6)
+        with open(args.json, "w") as fh:
+            json.dump({"commit": git_commit(), "load_average": load, "cores": os.cpu_count(), "clock": args.clock,
+                       "ticks": args.ticks, "p50_us": p50}, fh, indent=1)  # fmt: skip
 
 
 if __name__ == "__main__":
