@@ -1,8 +1,11 @@
 """The transport floor of the lockstep graph: the same three processes, node names, topics, message
 types, QoS and executor (:func:`biped_ros.spin.make_executor`) as ``biped-run --mode lockstep``, but no
-work: the simulator publishes pre-built messages for tick k (only the stamps change), each controller
-answers with a pre-built command as soon as :class:`biped_ros.sync.StampSync` holds its inputs for k,
-and the simulator publishes tick k+1 when both answers are in.
+work: the simulator publishes tick k from pre-filled writers (the CDR bytes the simulator node publishes,
+:mod:`biped_bag.cdr`; only the stamps change), each controller answers with a pre-built command as soon
+as :class:`biped_ros.sync.StampSync` holds its inputs for k, and the simulator publishes tick k+1 when
+both answers are in. Every input is a raw subscription read by the fast CDR decoders, as in the nodes.
+``--messages`` alternates with runs where the simulator publishes rclpy messages (what it did before
+the writers).
 
 Prints the wall seconds per simulated second at 1 kHz of this empty round trip (the best a lockstep run
 on this machine can do with this transport and executor), and the same with the simulator's compute per
@@ -37,7 +40,10 @@ MARKER_EVERY = 20  # the simulator's default: 50 Hz of sim time at 1 kHz
 
 
 def _sim_messages():
-    """The simulator's per-tick messages at x* (what it publishes, filled once)."""
+    """The simulator's per-tick messages at x* (what it publishes, filled once): ``(sensor messages,
+    /clock, /biped/state, markers, {topic: CDR writer})``; the writers hold the same values as the messages
+    (what the simulator node publishes: :func:`biped_ros.conversions.local_joint_state_to_cdr` ...)."""
+    from biped_bag.cdr import ClockWriter
     from biped_core.gait import Gait
     from biped_core.layout import HUMAN, PROSTHESIS, Stance
     from biped_core.model import build_model
@@ -66,7 +72,17 @@ def _sim_messages():
     markers = RobotMarkers(head_length(model), 150).update(
         robot_geometry(model, model.create_workspace(), x, Stance.RIGHT, np.zeros(3)), stamp_ns=0, step_index=0, sim_time=0.0
     )
-    return msgs, clock, state_msg, markers
+    writers = {T.HUMAN_JOINT_STATES.name: conv.local_joint_state_writer(HUMAN), T.GAIT_PHASE.name: conv.phase_writer(),
+               T.PROSTHESIS_JOINT_STATES.name: conv.local_joint_state_writer(PROSTHESIS),
+               T.IMU_LEFT_THIGH.name: conv.imu_writer("left_thigh"), T.IMU_RIGHT_THIGH.name: conv.imu_writer("right_thigh"),
+               T.BIPED_STATE.name: conv.state_writer(), T.CLOCK.name: ClockWriter()}  # fmt: skip
+    conv.local_joint_state_to_cdr(writers[T.HUMAN_JOINT_STATES.name], f.human.q, f.human.dq, stamp_ns=0)
+    conv.phase_to_cdr(writers[T.GAIT_PHASE.name], f.phase, stamp_ns=0)
+    conv.local_joint_state_to_cdr(writers[T.PROSTHESIS_JOINT_STATES.name], f.prosthesis_q, f.prosthesis_dq, stamp_ns=0)
+    conv.imu_to_cdr(writers[T.IMU_LEFT_THIGH.name], f.imu[Stance.LEFT], stamp_ns=0)
+    conv.imu_to_cdr(writers[T.IMU_RIGHT_THIGH.name], f.imu[Stance.RIGHT], stamp_ns=0)
+    conv.state_to_cdr(writers[T.BIPED_STATE.name], x, Stance.RIGHT, stamp_ns=0)
+    return msgs, clock, state_msg, markers, writers
 
 
 def _set(header, ns):
@@ -113,7 +129,7 @@ def _waiter(node, subs):
     return wait
 
 
-def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: str = "events") -> None:
+def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: str = "events", raw: bool = True) -> None:
     import rclpy
 
     from biped_ros import topics as T
@@ -139,7 +155,7 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
         def poll():  # what the simulator node's loop does: samples a wake-up missed
             return 5e-4 if inputs.poll() else 0.05
     else:
-        subs = [T.create_subscription(node, t, on_command(t.name)) for t in T.COMMAND_TOPIC.values()]
+        subs = [T.create_subscription(node, t, on_command(t.name), fast_decode=True) for t in T.COMMAND_TOPIC.values()]
 
         def poll():
             return 0.05
@@ -164,18 +180,23 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
     t_settle = time.monotonic() + 0.5
     while time.monotonic() < t_settle:
         spin(0.05)
-    msgs, clock, state_msg, markers = _sim_messages()
+    msgs, clock, state_msg, markers, writers = _sim_messages()
     work_s = work_us * 1e-6
+    order = [*msgs, T.CLOCK.name, T.BIPED_STATE.name]
 
     def publish(k):
         ns = k * PERIOD_NS
-        for name, m in msgs.items():
-            _set(m.header, ns)
-            pubs[name].publish(m)
-        clock.clock.sec, clock.clock.nanosec = divmod(ns, 1_000_000_000)
-        pubs[T.CLOCK.name].publish(clock)
-        _set(state_msg.header, ns)
-        pubs[T.BIPED_STATE.name].publish(state_msg)
+        if raw:  # what the simulator node does: the CDR bytes of a writer (biped_bag.cdr)
+            for name in order:
+                pubs[name].publish(writers[name].to_bytes(ns))
+        else:
+            for name, m in msgs.items():
+                _set(m.header, ns)
+                pubs[name].publish(m)
+            clock.clock.sec, clock.clock.nanosec = divmod(ns, 1_000_000_000)
+            pubs[T.CLOCK.name].publish(clock)
+            _set(state_msg.header, ns)
+            pubs[T.BIPED_STATE.name].publish(state_msg)
         if k % MARKER_EVERY == 0:
             pubs[T.BIPED_MARKERS.name].publish(markers)
 
@@ -233,7 +254,7 @@ def run_controller(name: str, pinned: bool = False, style: str = "events") -> No
                               expected={t.name: t.publisher for t in topics}, allow_sole=True)  # fmt: skip
         node.create_timer(0.01, inputs.poll)  # what the controller node's watchdog does: samples a wake-up missed
     else:
-        sync = StampSync(node, T.sensor_topics(name), on_tick)
+        sync = StampSync(node, T.sensor_topics(name), on_tick, fast_decode=True)
     ex = _executor(style)
     if ex is None:
         if pinned:
@@ -250,7 +271,7 @@ def run_controller(name: str, pinned: bool = False, style: str = "events") -> No
     rclpy.try_shutdown()
 
 
-def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: str = "events") -> dict:
+def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: str = "events", raw: bool = True) -> dict:
     from biped_ros.launcher import ProcessGroup
     from biped_ros.topics import CONTROLLER_NODES
 
@@ -264,7 +285,8 @@ def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: s
             group.start(name, [sys.executable, me, "--role", name, "--executor", style, *(["--pinned"] if pinned else [])],
                         log_path=os.path.join(tmp, f"{name}.log"))
         sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out,
-                                  "--executor", style, *(["--pinned"] if pinned else [])], log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
+                                  "--executor", style, *(["--pinned"] if pinned else []), *([] if raw else ["--messages"])],
+                          log_path=os.path.join(tmp, "sim.log"))  # fmt: skip
         sim.process.wait(timeout=600)
         group.stop_all()
     if not os.path.exists(out):
@@ -272,6 +294,10 @@ def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: s
         raise SystemExit(f"floor run failed (no result):\n{logs}")
     with open(out) as fh:
         return json.load(fh)
+
+
+def _label(work_us: float, pinned: bool, executor: str, raw: bool) -> str:
+    return f"{executor}, {'CDR bytes' if raw else 'messages'}, simulator busy wait {work_us:g} us per tick{', pinned inputs' if pinned else ''}"
 
 
 def main() -> None:
@@ -282,30 +308,33 @@ def main() -> None:
     ap.add_argument("--pinned", action="store_true", help="also runs with the nodes' pinned inputs (biped_ros.pinned), alternating")
     ap.add_argument("--executor", nargs="+", choices=EXECUTORS, default=["events"],
                     help="how each process waits for its messages, alternating (events: the nodes' executor)")
+    ap.add_argument("--messages", action="store_true",
+                    help="also runs where the simulator publishes rclpy messages instead of the CDR bytes of its writers (before the writers), alternating")
     ap.add_argument("--role", default="", help=argparse.SUPPRESS)
     ap.add_argument("--work-us", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.role == "sim":
-        run_sim(args.ticks, args.work_us, args.out, args.pinned, args.executor[0])
+        run_sim(args.ticks, args.work_us, args.out, args.pinned, args.executor[0], raw=not args.messages)
         return
     if args.role:
         run_controller(args.role, args.pinned, args.executor[0])
         return
     print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
-    variants = [(w, p, e) for w in args.sim_work_us for e in args.executor for p in ((False, True) if args.pinned and e != "waitset" else (False,))]
+    variants = [(w, p, e, raw) for w in args.sim_work_us for e in args.executor for p in ((False, True) if args.pinned and e != "waitset" else (False,))
+                for raw in ((True, False) if args.messages else (True,))]  # fmt: skip
     results = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
         for r in range(args.runs):
-            for w, pin, ex in variants:  # alternate, so that the machine's load hits every variant alike
-                res = one_run(args.ticks, w, tmp, pin, ex)
+            for w, pin, ex, raw in variants:  # alternate, so that the machine's load hits every variant alike
+                res = one_run(args.ticks, w, tmp, pin, ex, raw)
                 wps = res["wall_s"] / (res["ticks"] * PERIOD_NS * 1e-9)
-                results[(w, pin, ex)].append(wps)
-                print(f"run {r + 1}, {ex}, simulator busy wait {w:g} us per tick{', pinned inputs' if pin else ''}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
+                results[(w, pin, ex, raw)].append(wps)
+                print(f"run {r + 1}, {_label(w, pin, ex, raw)}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
                       f"{wps:.2f} wall s per sim s ({res['wall_s'] / res['ticks'] * 1e3:.3f} ms per tick; "
                       f"simulator process CPU {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f} ms per tick)")  # fmt: skip
-    for (w, pin, ex), rows in results.items():
-        print(f"empty lockstep round trip, {ex}, simulator busy wait {w:g} us{', pinned inputs' if pin else ''}: median {np.median(rows):.2f} wall s per sim s "
+    for key, rows in results.items():
+        print(f"empty lockstep round trip, {_label(*key)}: median {np.median(rows):.2f} wall s per sim s "
               f"(min {min(rows):.2f}, max {max(rows):.2f}, {len(rows)} runs)")  # fmt: skip
 
 
