@@ -18,6 +18,7 @@ from typing import Protocol, Union
 
 import numpy as np
 
+from .direct import SplineAt, solve
 from .errors import ParameterError
 from .gains import bernstein
 from .layout import HUMAN, PROSTHESIS, Stance, Subsystem
@@ -265,7 +266,7 @@ class OutputZeroingController:
         n_err = sum(c.shape[1] for c in cols)
         value = BSpline(ref.t, np.hstack(cols + [pf.u_spline.c[:, self._u_idx], gamma.c]), ref.k, extrapolate=ref.extrapolate)
         rate = BSpline(ref.t, np.hstack(cols), ref.k, extrapolate=ref.extrapolate).derivative(1)
-        return value, rate, n_err, self.subsystem.nq
+        return SplineAt(value), SplineAt(rate), n_err, self.subsystem.nq  # the same kernel, without the wrapper
 
     def _check_invertible(self, stance):
         pf = self.gait.phases[stance]
@@ -336,7 +337,7 @@ class OutputZeroingController:
         n_err = e.size
         L, v = self._feedback(stance, th, dth, e, de)
         D = L @ val[n_err + nu :].reshape(n_err, nu)
-        return val[n_err : n_err + nu] - np.linalg.solve(D, v)
+        return val[n_err : n_err + nu] - solve(D, v)  # np.linalg.solve's gufunc, called directly
 
     def _command_by_parts(self, meas, stance, th, dth) -> np.ndarray:
         """:meth:`command` with one spline evaluation per orbit function (the reference form)."""

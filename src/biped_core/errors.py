@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .direct import all_finite
+
 
 class StateShapeError(ValueError):
     """An array has the wrong shape (e.g. a state that is not of length 18)."""
@@ -59,7 +61,7 @@ def check_vector(name: str, value, length: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (length,):
         raise StateShapeError(f"{name} must have shape ({length},), got {arr.shape}; pass a flat vector of {length} floats")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         bad = np.flatnonzero(~np.isfinite(arr)).tolist()
         raise NonFiniteError(f"{name} has non-finite entries at indices {bad}; check the sensor or state that produced it")
     return arr

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from .direct import solve
 from .dynamics import pin_q
 from .layout import NQ, Stance
 from .model import BipedModel, Workspace
@@ -273,7 +274,7 @@ def thigh_angles_from_imu(left: ImuReading, right: ImuReading) -> tuple[np.ndarr
         psi[2 * k] = ang[1]
         psi[2 * k + 1] = ang[0]
     # euler_zxy_rates of both IMUs in one call (a stacked solve runs the same LAPACK solve per matrix)
-    rates = np.linalg.solve(E, omega)
+    rates = solve(E, omega)  # np.linalg.solve's gufunc, called directly (biped_core.direct)
     dpsi = np.array([rates[0, 1, 0], rates[0, 0, 0], rates[1, 1, 0], rates[1, 0, 0]])
     return psi, dpsi
 

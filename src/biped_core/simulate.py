@@ -17,7 +17,6 @@ ground) and only downward crossings count. A fall stops the run with a reason.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -26,6 +25,7 @@ import pinocchio as pin
 from scipy.integrate import DOP853
 from scipy.optimize import brentq
 
+from .direct import all_finite
 from .dynamics import last_contact_force, pin_q, stance_acceleration, stance_rhs
 from .errors import RobotFell, check_vector
 from .impact import impact
@@ -403,13 +403,7 @@ def _rk4(model, ws, x, u, stance, h):
     return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-_ZEROS = np.zeros(NX)
-
-
-def _finite(x: np.ndarray) -> bool:
-    """``np.isfinite(x).all()`` of a (18,) float vector in one BLAS call: x . 0 is NaN exactly when an
-    entry is NaN or +-inf (inf * 0 = NaN), and +-0 otherwise."""
-    return not math.isnan(x.dot(_ZEROS))
+_finite = all_finite  # np.isfinite(x).all() in one BLAS call
 
 
 @dataclass(frozen=True)
