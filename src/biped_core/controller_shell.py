@@ -39,6 +39,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from .direct import all_finite
 from .stats import Timings
 
 #: Wall seconds a pending tick waits for the message of a topic that holds a fault before it is
@@ -359,7 +360,7 @@ class ControllerShell:
         controller = self._controller_for(meas.phase, stamp_ns)
         try:
             u = np.asarray(controller.command(meas), dtype=float)
-            if u.shape != (self.nu,) or not np.isfinite(u).all():
+            if u.shape != (self.nu,) or not all_finite(u):
                 raise ArithmeticError(f"the control law returned {u!r}, not {self.nu} finite torques")
         except Exception as err:  # noqa: BLE001 - a failing control law must not take the node down
             self.controller_failures += 1

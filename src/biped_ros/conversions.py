@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from biped_core.direct import all_finite
 from biped_core.errors import NonFiniteError, StateShapeError
 from biped_core.kinematics import ImuReading, thigh_angles_from_imu
 from biped_core.layout import COORDINATE_NAMES, NQ, NX, Stance, Subsystem
@@ -58,7 +59,7 @@ def _vec(what: str, values, length: int) -> np.ndarray:
     arr = np.array(values, dtype=np.float64)
     if arr.shape != (length,):
         raise MessageError(f"{what} must have {length} entries, got {arr.size}")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         bad = np.flatnonzero(~np.isfinite(arr)).tolist()
         raise MessageError(f"{what} has non-finite entries at indices {bad}")
     return arr
@@ -251,7 +252,7 @@ def imu_from_msg(msg, *, what: str = "IMU") -> ImuReading:
     """
     o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
     values = np.array((o.x, o.y, o.z, o.w, w.x, w.y, w.z, a.x, a.y, a.z), dtype=np.float64)
-    if values.shape == (10,) and np.isfinite(values).all():  # the usual case: one array, one check
+    if all_finite(values):  # the usual case: one array, one check
         quat = values[:4]
         norm = math.sqrt(quat.dot(quat))  # np.linalg.norm of a 1-D float array, without its wrapper
         if abs(norm - 1.0) <= QUATERNION_NORM_TOL:
