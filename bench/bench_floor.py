@@ -4,8 +4,8 @@ work: the simulator publishes tick k from pre-filled writers (the CDR bytes the 
 :mod:`biped_bag.cdr`; only the stamps change), each controller answers with a pre-built command as soon
 as :class:`biped_ros.sync.StampSync` holds its inputs for k, and the simulator publishes tick k+1 when
 both answers are in. Every input is a raw subscription read by the fast CDR decoders, as in the nodes.
-``--messages`` alternates with runs where the simulator publishes rclpy messages (what it did before
-the writers).
+The controllers answer with their writers' bytes too. ``--messages`` alternates with runs where every
+process publishes rclpy messages (what the nodes did before the writers).
 
 Prints the wall seconds per simulated second at 1 kHz of this empty round trip (the best a lockstep run
 on this machine can do with this transport and executor), and the same with the simulator's compute per
@@ -220,14 +220,14 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
     rclpy.try_shutdown()
 
 
-def run_controller(name: str, pinned: bool = False, style: str = "events") -> None:
+def run_controller(name: str, pinned: bool = False, style: str = "events", raw: bool = True) -> None:
     import signal
 
     import rclpy
 
     from biped_core.layout import HUMAN, PROSTHESIS
     from biped_ros import topics as T
-    from biped_ros.conversions import effort_command_to_msg
+    from biped_ros.conversions import effort_command_to_msg, effort_command_writer
     from biped_ros.sync import StampSync
 
     stop = []
@@ -238,10 +238,14 @@ def run_controller(name: str, pinned: bool = False, style: str = "events") -> No
     sub = HUMAN if name == T.HUMAN_NODE else PROSTHESIS
     pub = T.create_publisher(node, T.command_topic(sub))
     cmd = effort_command_to_msg(sub, np.zeros(3), stamp_ns=0)
+    writer = effort_command_writer(sub)  # zero torques, as cmd
 
     def on_tick(ns, msgs):
-        _set(cmd.header, ns)
-        pub.publish(cmd)
+        if raw:  # what the controller node does: its writer's CDR bytes
+            pub.publish(writer.to_bytes(ns))
+        else:
+            _set(cmd.header, ns)
+            pub.publish(cmd)
 
     if pinned:  # the controllers' pinned sensor inputs feeding the same stamp sync
         from biped_core.controller_shell import StampCollector
@@ -282,7 +286,7 @@ def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: s
     me = os.path.abspath(__file__)
     with ProcessGroup(env, grace=3.0) as group:
         for name in CONTROLLER_NODES:
-            group.start(name, [sys.executable, me, "--role", name, "--executor", style, *(["--pinned"] if pinned else [])],
+            group.start(name, [sys.executable, me, "--role", name, "--executor", style, *(["--pinned"] if pinned else []), *([] if raw else ["--messages"])],
                         log_path=os.path.join(tmp, f"{name}.log"))
         sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out,
                                   "--executor", style, *(["--pinned"] if pinned else []), *([] if raw else ["--messages"])],
@@ -309,7 +313,7 @@ def main() -> None:
     ap.add_argument("--executor", nargs="+", choices=EXECUTORS, default=["events"],
                     help="how each process waits for its messages, alternating (events: the nodes' executor)")
     ap.add_argument("--messages", action="store_true",
-                    help="also runs where the simulator publishes rclpy messages instead of the CDR bytes of its writers (before the writers), alternating")
+                    help="also runs where the processes publish rclpy messages instead of their writers' CDR bytes (the nodes before the writers), alternating")
     ap.add_argument("--role", default="", help=argparse.SUPPRESS)
     ap.add_argument("--work-us", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
@@ -318,7 +322,7 @@ def main() -> None:
         run_sim(args.ticks, args.work_us, args.out, args.pinned, args.executor[0], raw=not args.messages)
         return
     if args.role:
-        run_controller(args.role, args.pinned, args.executor[0])
+        run_controller(args.role, args.pinned, args.executor[0], raw=not args.messages)
         return
     print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
     variants = [(w, p, e, raw) for w in args.sim_work_us for e in args.executor for p in ((False, True) if args.pinned and e != "waitset" else (False,))

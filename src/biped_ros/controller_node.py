@@ -67,7 +67,7 @@ from biped_core.parameter_spec import ParamSpec, docstring_lines
 
 from . import diagnostics as diag
 from .controller_factory import ControllerSettings, make_controller, validate_gains
-from .conversions import MessageError, effort_command_to_msg, imu_from_msg, local_joint_state_from_msg, phase_from_msg
+from .conversions import MessageError, effort_command_to_cdr, effort_command_writer, imu_from_msg, local_joint_state_from_msg, phase_from_msg
 from .gain_parameters import GainParameters
 from .pinned import PinnedInputs
 from .read_only_parameters import declare_read_only
@@ -191,7 +191,7 @@ class LocalControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_node_parameters)
 
         self._publisher = create_publisher(self, command_topic(subsystem))
-        self._command_msg = None
+        self._command_writers: dict = {}  # {kind: CDR writer of the command} (biped_bag.cdr)
         self.diagnostics = diag.DiagnosticsReporter(self, f"{name}: inputs and command", subsystem.name, self.diagnostics_period, clock)
         joint_topic = JOINT_STATES_TOPIC[subsystem.name].name
         actuated = np.array([subsystem.coordinate_names.index(n) for n in subsystem.input_names])
@@ -244,9 +244,10 @@ class LocalControllerNode(Node):
         self.shell.on_gains_applied(stamp_ns, description)
 
     def _publish(self, u, stamp_ns: int, kind: str) -> None:
-        msg = effort_command_to_msg(self.subsystem, u, stamp_ns=stamp_ns, out=self._command_msg, frame_id=kind)
-        self._publisher.publish(msg)  # serialized at once: the message is refilled next tick
-        self._command_msg = msg
+        writer = self._command_writers.get(kind)
+        if writer is None:
+            writer = self._command_writers[kind] = effort_command_writer(self.subsystem, frame_id=kind)
+        self._publisher.publish(effort_command_to_cdr(writer, u, stamp_ns=stamp_ns))  # the bytes of effort_command_to_msg
 
     def _report(self, level: str, message: str, values: dict, stamp_ns: int, force: bool) -> None:
         self.diagnostics.update(_LEVELS[level], message, values, stamp_ns, force=force)

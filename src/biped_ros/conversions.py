@@ -331,6 +331,19 @@ def effort_command_from_msg(subsystem: Subsystem, msg) -> np.ndarray:
     return _vec(f"{what} effort", msg.effort, subsystem.nu)
 
 
+def effort_command_writer(subsystem: Subsystem, frame_id: str = ""):
+    """The writer of ``subsystem``'s effort command with this ``frame_id`` (:func:`effort_command_to_cdr`)."""
+    from biped_bag.cdr import JointStateWriter
+
+    return JointStateWriter(subsystem.input_names, 0, 0, subsystem.nu, frame_id)
+
+
+def effort_command_to_cdr(writer, u, *, stamp_ns: int) -> bytes:
+    """:func:`effort_command_to_msg` as CDR bytes (the frame id is the writer's)."""
+    writer.effort[:] = u
+    return writer.to_bytes(stamp_ns)
+
+
 _U_IDX = tuple((sub.name, np.array(sub.u_idx)) for sub in (HUMAN, PROSTHESIS))
 
 

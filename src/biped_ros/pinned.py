@@ -127,6 +127,8 @@ class PinnedSubscription:
         with self._data:
             self._ptr = ctypes.c_void_p(self._data.pointer)
         self._buf, self._info = _Bytes(), _Info()
+        self._take_args = (self._ptr, ctypes.byref(self._buf), ctypes.byref(self._info), None)  # built once: a take per message
+        self._gid = self._info.publisher_gid.data
         alloc = cu.rcutils_get_default_allocator()
         if cu.rcutils_uint8_array_init(ctypes.byref(self._buf), 1024, ctypes.byref(alloc)) != _OK:
             raise PinningUnavailable("cannot allocate the serialized-message buffer")
@@ -158,10 +160,10 @@ class PinnedSubscription:
     def drain(self) -> int:
         """Take every sample the data reader holds and hand it on; returns how many."""
         n = 0
-        take, buf, info, ptr = self._rcl.rcl_take_serialized_message, self._buf, self._info, self._ptr
-        while take(ptr, ctypes.byref(buf), ctypes.byref(info), None) == _OK:
+        take, args, buf, gid = self._rcl.rcl_take_serialized_message, self._take_args, self._buf, self._gid
+        while take(*args) == _OK:
             n += 1
-            self._callback(self._decode(ctypes.string_at(buf.buffer, buf.buffer_length)), bytes(info.publisher_gid.data))
+            self._callback(self._decode(ctypes.string_at(buf.buffer, buf.buffer_length)), bytes(gid))
         # negative: samples taken ahead of their own wake-ups (which will then find nothing)
         self._balance -= n
         if self._balance > 0 and self._clock() - self._owed_since > OWED_GIVE_UP:

@@ -151,3 +151,7 @@ def test_writers_give_the_messages_of_the_conversions():
             got = deserialize_message(conv.imu_to_cdr(w, reading, stamp_ns=ns), Imu)
             assert _same_message(got, conv.imu_to_msg(reading, stamp_ns=ns, frame_id="left_thigh", covariance=cov))
         assert deserialize_message(clock.to_bytes(ns), Clock) == clock_msg(ns)
+        for sub in (HUMAN, PROSTHESIS):
+            u, kind = [_float(r) for _ in range(sub.nu)], r.choice(("", "safe", "stale"))
+            got = deserialize_message(conv.effort_command_to_cdr(conv.effort_command_writer(sub, kind), u, stamp_ns=ns), JointState)
+            assert _same_message(got, conv.effort_command_to_msg(sub, u, stamp_ns=ns, frame_id=kind))
