@@ -242,6 +242,9 @@ class ControllerShell:
         Control period, ns (for the stamps of stale commands).
     clock : callable
         Wall clock, s.
+    cpu_clock : callable
+        The process's CPU clock, s (``time.process_time``): :meth:`stats` gives the CPU time per tick
+        answered by the control law (all the process's work per tick, whatever the machine's load).
     """
 
     def __init__(
@@ -263,6 +266,7 @@ class ControllerShell:
         period_ns: int,
         clock: Callable[[], float] = time.monotonic,
         perf_clock: Callable[[], float] = time.perf_counter,
+        cpu_clock: Callable[[], float] = time.process_time,
         message_error: type = ValueError,
         publisher_left: Callable[[str], bool] = lambda topic: False,
     ):
@@ -274,7 +278,8 @@ class ControllerShell:
         self._controller_for, self._publish, self._report_fn = controller_for, publish, report
         self.safe_damping, self.input_timeout, self.diagnostics_period = float(safe_damping), float(input_timeout), float(diagnostics_period)
         self._period_ns = int(period_ns)
-        self._clock, self._perf = clock, perf_clock
+        self._clock, self._perf, self._cpu = clock, perf_clock, cpu_clock
+        self._cpu_span: list[float] = []  # process CPU time (s) at the first and the last tick answered by the law
         self.sync = StampCollector(
             topic_names, self.on_tick, on_reject=self.on_reject, on_faulted=self.on_faulted,
             input_timeout=self.input_timeout or None, clock=clock,
@@ -370,6 +375,11 @@ class ControllerShell:
         self._publish(u, stamp_ns, LAW)
         self.answered += 1
         self.callback_s.add(self._perf() - t0)
+        cpu = self._cpu()
+        if self._cpu_span:
+            self._cpu_span[1] = cpu
+        else:
+            self._cpu_span = [cpu, cpu]
         if self.level != OK or not self.message:
             note = f" after {self.safe_ticks} safe ticks" if self.safe_ticks else ""
             self._problem = ""
@@ -463,4 +473,11 @@ class ControllerShell:
             "rejected_by_topic": dict(self.rejected_by_topic), "out_of_order": dict(self.sync.out_of_order),
             "controller_failures": self.controller_failures, "stale_events": self.stale_events, "inputs_ended": self.inputs_ended,
             "stale_commands": self.stale_commands, "dropped": self.sync.dropped, "gains_applied": list(self.gains_applied),
+            "cpu_per_tick_ms": self.cpu_per_tick() * 1e3 if self.answered > 1 else None,
         }  # fmt: skip
+
+    def cpu_per_tick(self) -> float:
+        """Process CPU seconds per tick between the first and the last tick answered by the law (0 before two)."""
+        if self.answered < 2:
+            return 0.0
+        return (self._cpu_span[1] - self._cpu_span[0]) / (self.answered - 1)

@@ -93,6 +93,9 @@ class RunSummary:
     intrusions : dict
         ``{command topic: {"pinned": [nodes], "foreign_publishers": {node: gid}, "dropped": {node: messages}}}``
         for each command topic another publisher appeared on (:mod:`biped_core.pinning`); empty: none.
+    cpu_per_tick_ms : float or None
+        CPU time of the simulator process (all its threads: the DDS ones too) over the ticks, per tick,
+        ms: the work per tick whatever the machine's load (the wall figures include waiting for a core).
     """
 
     status: str
@@ -117,6 +120,7 @@ class RunSummary:
     domain_id: str = ""
     published: dict = field(default_factory=dict)
     intrusions: dict = field(default_factory=dict)
+    cpu_per_tick_ms: float | None = None
 
     @property
     def wall_per_sim(self) -> float:

@@ -181,9 +181,10 @@ class BipedSimNode(Node):
         graph.wait_until(lambda: False, spin_once, SETTLE_TIME)
         self.inputs.pin()  # each command topic accepts its controller's publisher only (biped_core.pinning)
         self.get_logger().info(f"graph complete; running {self.mode} at {1 / self.dt:g} Hz for {self.steps} steps")
-        wall0 = time.monotonic()
+        wall0, cpu0 = time.monotonic(), time.process_time()
         try:
             self.scheduler.run(spin_once)
+            self.cpu_per_tick = (time.process_time() - cpu0) / max(1, self.scheduler.tick)
             ns = self.scheduler.tick_ns
             self._pubs[T.BIPED_STATE.name].publish(C.state_to_cdr(self._writers[T.BIPED_STATE.name], self.state.x, self.state.stance, stamp_ns=ns))
             if self.marker_every:
@@ -210,6 +211,7 @@ class BipedSimNode(Node):
             initial_state=[float(v) for v in s.x0], initial_stance=s.stance0.name.lower(),
             perturbation_deg_s=[float(v) for v in s.perturb_deg_s], impacts=list(self.impacts), final_deviation=dev,
             domain_id=os.environ.get("ROS_DOMAIN_ID", ""), published=T.publish_counts(self), intrusions=self.inputs.pins.summary(), **summary_fields(self.scheduler),
+            cpu_per_tick_ms=getattr(self, "cpu_per_tick", None) and self.cpu_per_tick * 1e3,
         )  # fmt: skip
 
 
