@@ -314,6 +314,7 @@ def main() -> None:
                     help="how each process waits for its messages, alternating (events: the nodes' executor)")
     ap.add_argument("--messages", action="store_true",
                     help="also runs where the processes publish rclpy messages instead of their writers' CDR bytes (the nodes before the writers), alternating")
+    ap.add_argument("--json", metavar="FILE", help="write the figures of every variant (with the commit, the machine and the load) to FILE")
     ap.add_argument("--role", default="", help=argparse.SUPPRESS)
     ap.add_argument("--work-us", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
@@ -337,6 +338,13 @@ def main() -> None:
                 print(f"run {r + 1}, {_label(w, pin, ex, raw)}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
                       f"{wps:.2f} wall s per sim s ({res['wall_s'] / res['ticks'] * 1e3:.3f} ms per tick; "
                       f"simulator process CPU {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f} ms per tick)")  # fmt: skip
+    if args.json:
+        from biped_core.provenance import run_meta
+
+        with open(args.json, "w") as fh:
+            json.dump({**run_meta(command=" ".join(sys.argv)), "load_average": os.getloadavg(), "ticks": args.ticks,
+                       "variants": [{"executor": ex, "cdr_bytes": raw, "pinned": pin, "sim_work_us": w, "wall_per_sim": rows,
+                                     "median": float(np.median(rows))} for (w, pin, ex, raw), rows in results.items()]}, fh, indent=1)  # fmt: skip
     for key, rows in results.items():
         print(f"empty lockstep round trip, {_label(*key)}: median {np.median(rows):.2f} wall s per sim s "
               f"(min {min(rows):.2f}, max {max(rows):.2f}, {len(rows)} runs)")  # fmt: skip

@@ -29,7 +29,6 @@ import argparse
 import json
 import os
 import random
-import subprocess
 import sys
 import tempfile
 import time
@@ -154,7 +153,7 @@ def floor_run(ticks: int, tmp: str) -> float:
     floor = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(floor)
     res = floor.one_run(ticks, 0.0, tmp)
-    return res["wall_s"] / (res["ticks"] * floor.PERIOD_NS * 1e-9)
+    return res["wall_s"] / (res["ticks"] * floor.PERIOD_NS * 1e-9), res["sim_cpu_s"] / res["ticks"] * 1e3
 
 
 def ms(stats: dict, key: str) -> str:
@@ -181,6 +180,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:
         print(f"\n== lockstep, 3 processes, {1 / args.period:g} Hz")
         pairs: list[tuple[float, float]] = []
+        pieces: list[dict] = []
+        floor_cpu: list[float] = []
         for r in range(args.runs):
             t0 = time.monotonic()
             res = run_graph("lockstep", args.period, tmp, steps=args.steps)
@@ -190,10 +191,18 @@ def main() -> None:
                 f"{s.wall_per_sim:.2f} wall s per sim s ({s.status}; process start to exit {time.monotonic() - t0:.1f} s)"
             )
             if not args.no_floor:
-                f = floor_run(s.ticks, tmp)
+                f, f_cpu = floor_run(s.ticks, tmp)
                 pairs.append((s.wall_per_sim, f))
-                print(f"  empty-transport floor, {s.ticks} ticks: {f:.2f} wall s per sim s -> lockstep / floor = {s.wall_per_sim / f:.2f}")
+                floor_cpu.append(f_cpu)
+                print(f"  empty-transport floor, {s.ticks} ticks: {f:.2f} wall s per sim s -> lockstep / floor = {s.wall_per_sim / f:.2f} "
+                      f"(floor simulator process CPU {f_cpu:.3f} ms per tick)")
             tc = s.tick_compute
+            pieces.append({"sim_work_p50_ms": tc["p50"] * 1e3, "load_average": os.getloadavg()[0], "sim_cpu_per_tick_ms": getattr(s, "cpu_per_tick_ms", None),
+                           **{f"{name}_callback_p50_ms": st["callback_s"]["p50"] * 1e3 for name, st in res["controllers"].items()},
+                           **{f"{name}_cpu_per_tick_ms": st.get("cpu_per_tick_ms") for name, st in res["controllers"].items()}})  # fmt: skip
+            if getattr(s, "cpu_per_tick_ms", None) is not None:
+                cpu = ", ".join(f"{n} {st['cpu_per_tick_ms']:.3f}" for n, st in res["controllers"].items() if st.get("cpu_per_tick_ms") is not None)
+                print(f"  process CPU per tick (all threads; the work whatever the load): simulator {s.cpu_per_tick_ms:.3f}, {cpu} ms")
             print(f"  simulator work per tick (advance + measure + publish): p50 {ms(tc, 'p50')} / p90 {ms(tc, 'p90')} / p99 {ms(tc, 'p99')} ms")
             for name, st in res["controllers"].items():
                 cb = st["callback_s"]
@@ -204,11 +213,19 @@ def main() -> None:
             print(f"lockstep / floor: median {np.median(ratios):.2f} (runs: {', '.join(f'{x:.2f}' for x in ratios)}); "
                   f"lockstep median {np.median(a[:, 0]):.2f}, floor median {np.median(a[:, 1]):.2f} wall s per sim s")
             if args.json:
-                commit = subprocess.run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+                from biped_core.provenance import run_meta
+
+                def med(key):
+                    vals = [p[key] for p in pieces if p[key] is not None]
+                    return float(np.median(vals)) if vals else None
+
                 with open(args.json, "w") as fh:
-                    json.dump({"commit": commit, "load_average": os.getloadavg(), "cores": os.cpu_count(), "steps": args.steps,
+                    json.dump({**run_meta(command=" ".join(sys.argv)), "load_average": os.getloadavg(), "cores": os.cpu_count(), "steps": args.steps,
                                "lockstep_wall_per_sim": a[:, 0].tolist(), "floor_wall_per_sim": a[:, 1].tolist(),
-                               "ratio": ratios.tolist(), "ratio_median": float(np.median(ratios))}, fh, indent=1)  # fmt: skip
+                               "ratio": ratios.tolist(), "ratio_median": float(np.median(ratios)),
+                               "lockstep_median": float(np.median(a[:, 0])), "floor_median": float(np.median(a[:, 1])), "runs": pieces,
+                               "floor_sim_cpu_per_tick_ms": floor_cpu, "floor_sim_cpu_median_ms": float(np.median(floor_cpu)),
+                               "median": {k: med(k) for k in pieces[0]}}, fh, indent=1)  # fmt: skip
         if args.lockstep_only:
             return
         print("\n== controller callback in-process (synthetic messages, no transport)")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 import numpy as np
@@ -123,12 +124,12 @@ def main() -> None:
     if args.json:
         import json
 
-        from biped_core.provenance import git_commit
+        from biped_core.provenance import run_meta
 
         p50 = {key: float(np.median(t[key]) * 1e6) for _, key in PIECES}
         p50["simulator"] = float(sim * 1e6)
         with open(args.json, "w") as fh:
-            json.dump({"commit": git_commit(), "load_average": load, "cores": os.cpu_count(), "clock": args.clock,
+            json.dump({**run_meta(command=" ".join(sys.argv)), "load_average": load, "cores": os.cpu_count(), "clock": args.clock,
                        "ticks": args.ticks, "p50_us": p50}, fh, indent=1)  # fmt: skip
 
 
