@@ -154,17 +154,35 @@ def decode_joint_state(buf) -> JointStateView:
         raise CdrError(f"not a little-endian CDR sensor_msgs/JointState ({exc})") from None
 
 
+#: Layouts of the JointState messages seen last: ``(bytes from the frame id to the end of the names,
+#: frame id, names)``. A topic's messages repeat those bytes (only the stamp and the numbers change), and
+#: the same bytes at the same offset parse to the same strings, so a match skips parsing them.
+_JS_LAYOUTS: list = []
+_JS_MAX_LAYOUTS = 8
+_NAMES_AT = _HDR + 8  # the frame id follows the stamp
+
+
 def _decode_joint_state(buf) -> JointStateView:
     if buf[:2] != _CDR_LE:
         raise CdrError("not little-endian CDR (encapsulation header)")
-    header, off = _header(buf, _HDR)
-    off = _align(off, 4)
-    (n,) = _U32.unpack_from(buf, off)
-    off += 4
-    names = []
-    for _ in range(n):
-        s, off = _string(buf, off)
-        names.append(s)
+    for prefix, frame_id, names in _JS_LAYOUTS:
+        end = _NAMES_AT + len(prefix)
+        if buf[_NAMES_AT:end] == prefix:
+            sec, nanosec = _STAMP.unpack_from(buf, _HDR)
+            header, off, names = Header(Time(sec, nanosec), frame_id), end, list(names)
+            break
+    else:
+        header, off = _header(buf, _HDR)
+        off = _align(off, 4)
+        (n,) = _U32.unpack_from(buf, off)
+        off += 4
+        names = []
+        for _ in range(n):
+            s, off = _string(buf, off)
+            names.append(s)
+        if len(_JS_LAYOUTS) >= _JS_MAX_LAYOUTS:
+            _JS_LAYOUTS.pop(0)
+        _JS_LAYOUTS.append((bytes(buf[_NAMES_AT:off]), header.frame_id, tuple(names)))
     position, off = _doubles(buf, off)
     velocity, off = _doubles(buf, off)
     effort, off = _doubles(buf, off)

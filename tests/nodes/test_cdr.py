@@ -33,7 +33,8 @@ def test_joint_state_views_equal_the_rclpy_messages():
         m = JointState()
         m.header.stamp.sec, m.header.stamp.nanosec = r.randint(0, 2**31 - 1), r.randint(0, 999_999_999)
         m.header.frame_id = r.choice(NAMES + ("safe", "right_stance"))
-        m.name = [r.choice(NAMES) for _ in range(r.randint(0, 10))]
+        # a few layouts recur (as a topic's messages do: the decoder's layout cache is hit), most do not
+        m.name = list(NAMES[: r.randint(0, 3)]) if r.random() < 0.5 else [r.choice(NAMES) for _ in range(r.randint(0, 10))]
         for f in ("position", "velocity", "effort"):
             setattr(m, f, [_float(r) for _ in range(r.randint(0, 12))])
         raw = serialize_message(m)
