@@ -220,7 +220,7 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
     rclpy.try_shutdown()
 
 
-def run_controller(name: str, pinned: bool = False, style: str = "events", raw: bool = True) -> None:
+def run_controller(name: str, pinned: bool = False, style: str = "events", raw: bool = True, out: str = "") -> None:
     import signal
 
     import rclpy
@@ -240,7 +240,11 @@ def run_controller(name: str, pinned: bool = False, style: str = "events", raw: 
     cmd = effort_command_to_msg(sub, np.zeros(3), stamp_ns=0)
     writer = effort_command_writer(sub)  # zero torques, as cmd
 
+    cpu = []  # process CPU time at the first and the last tick answered (as the controller shell's stats)
+
     def on_tick(ns, msgs):
+        c = time.process_time()
+        cpu[1:] = [c] if cpu else [c, c]
         if raw:  # what the controller node does: its writer's CDR bytes
             pub.publish(writer.to_bytes(ns))
         else:
@@ -271,6 +275,9 @@ def run_controller(name: str, pinned: bool = False, style: str = "events", raw: 
             ex.spin_once(timeout_sec=timeout)
     while rclpy.ok() and not stop:
         spin(0.1)
+    if out and cpu:
+        with open(f"{out}.{name}.json", "w") as fh:
+            json.dump({"cpu_s": cpu[-1] - cpu[0]}, fh)
     node.destroy_node()
     rclpy.try_shutdown()
 
@@ -286,7 +293,7 @@ def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: s
     me = os.path.abspath(__file__)
     with ProcessGroup(env, grace=3.0) as group:
         for name in CONTROLLER_NODES:
-            group.start(name, [sys.executable, me, "--role", name, "--executor", style, *(["--pinned"] if pinned else []), *([] if raw else ["--messages"])],
+            group.start(name, [sys.executable, me, "--role", name, "--executor", style, "--out", out, *(["--pinned"] if pinned else []), *([] if raw else ["--messages"])],
                         log_path=os.path.join(tmp, f"{name}.log"))
         sim = group.start("sim", [sys.executable, me, "--role", "sim", "--ticks", str(ticks), "--work-us", repr(work_us), "--out", out,
                                   "--executor", style, *(["--pinned"] if pinned else []), *([] if raw else ["--messages"])],
@@ -297,7 +304,14 @@ def one_run(ticks: int, work_us: float, tmp: str, pinned: bool = False, style: s
         logs = "".join(open(os.path.join(tmp, f)).read()[-1500:] for f in sorted(os.listdir(tmp)) if f.endswith(".log"))
         raise SystemExit(f"floor run failed (no result):\n{logs}")
     with open(out) as fh:
-        return json.load(fh)
+        res = json.load(fh)
+    for name in CONTROLLER_NODES:  # written at their exit (SIGTERM): process CPU over the ticks
+        path = f"{out}.{name}.json"
+        if os.path.exists(path):
+            with open(path) as fh:
+                res[f"{name}_cpu_s"] = json.load(fh)["cpu_s"]
+            os.remove(path)
+    return res
 
 
 def _label(work_us: float, pinned: bool, executor: str, raw: bool) -> str:
@@ -323,28 +337,35 @@ def main() -> None:
         run_sim(args.ticks, args.work_us, args.out, args.pinned, args.executor[0], raw=not args.messages)
         return
     if args.role:
-        run_controller(args.role, args.pinned, args.executor[0], raw=not args.messages)
+        run_controller(args.role, args.pinned, args.executor[0], raw=not args.messages, out=args.out)
         return
+    from biped_ros.topics import CONTROLLER_NODES
+
     print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
     variants = [(w, p, e, raw) for w in args.sim_work_us for e in args.executor for p in ((False, True) if args.pinned and e != "waitset" else (False,))
                 for raw in ((True, False) if args.messages else (True,))]  # fmt: skip
     results = {v: [] for v in variants}
+    cpu_rows: dict = {}  # {variant: [{process: CPU ms per tick}]}
     with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
         for r in range(args.runs):
             for w, pin, ex, raw in variants:  # alternate, so that the machine's load hits every variant alike
                 res = one_run(args.ticks, w, tmp, pin, ex, raw)
                 wps = res["wall_s"] / (res["ticks"] * PERIOD_NS * 1e-9)
                 results[(w, pin, ex, raw)].append(wps)
+                cpu_rows.setdefault((w, pin, ex, raw), []).append(
+                    {n: res[f"{n}_cpu_s"] / res["ticks"] * 1e3 for n in ("sim", *CONTROLLER_NODES) if f"{n}_cpu_s" in res})
                 print(f"run {r + 1}, {_label(w, pin, ex, raw)}: {res['ticks']} ticks in {res['wall_s']:.3f} s -> "
                       f"{wps:.2f} wall s per sim s ({res['wall_s'] / res['ticks'] * 1e3:.3f} ms per tick; "
-                      f"simulator process CPU {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f} ms per tick)")  # fmt: skip
+                      f"process CPU per tick: simulator {res['sim_cpu_s'] / res['ticks'] * 1e3:.3f}"
+                      + "".join(f", {n} {res[n + '_cpu_s'] / res['ticks'] * 1e3:.3f}" for n in CONTROLLER_NODES if n + "_cpu_s" in res) + " ms)")  # fmt: skip
     if args.json:
         from biped_core.provenance import run_meta
 
         with open(args.json, "w") as fh:
             json.dump({**run_meta(command=" ".join(sys.argv)), "load_average": os.getloadavg(), "ticks": args.ticks,
                        "variants": [{"executor": ex, "cdr_bytes": raw, "pinned": pin, "sim_work_us": w, "wall_per_sim": rows,
-                                     "median": float(np.median(rows))} for (w, pin, ex, raw), rows in results.items()]}, fh, indent=1)  # fmt: skip
+                                     "median": float(np.median(rows)), "cpu_ms_per_tick": cpu_rows.get((w, pin, ex, raw), [])}
+                                    for (w, pin, ex, raw), rows in results.items()]}, fh, indent=1)  # fmt: skip
     for key, rows in results.items():
         print(f"empty lockstep round trip, {_label(*key)}: median {np.median(rows):.2f} wall s per sim s "
               f"(min {min(rows):.2f}, max {max(rows):.2f}, {len(rows)} runs)")  # fmt: skip

@@ -16,9 +16,13 @@ the robot starts at the gait's fixed point x* with the paper's -2 deg/s on the t
 Each lockstep run is followed by a run of the empty-transport floor (``bench/bench_floor.py``: the same
 processes, topics, QoS and executor, no work) of as many ticks, and the ratio of the two (wall s per sim
 s) is printed per pair and as the median: the load of the machine hits both alike, so the ratio is what
-the per-tick work outside the transport costs (``--no-floor`` skips it).
+the per-tick work outside the transport costs (``--no-floor`` skips it). ``--pinned-floor`` pairs each
+run with the floor with the nodes' pinned inputs too (two readers per input topic: a transport cost of
+the nodes that the plain floor does not have). Each process's CPU time per tick (all its threads) is
+printed as well: the work per tick whatever the load, which on the shared machine moves the wall figures
+by the minute.
 
-Usage: ``python bench/bench_lockstep.py [--runs 2] [--steps 4] [--period 0.001] [--no-floor] [--json FILE]``
+Usage: ``python bench/bench_lockstep.py [--runs 2] [--steps 4] [--period 0.001] [--no-floor] [--pinned-floor] [--json FILE]``
 (after ``source ros2_ws/bootstrap.sh``). Figures depend on the load of the machine: the load average is
 printed first.
 """
@@ -145,14 +149,15 @@ def markers_ab(args) -> None:
               f"(median of {len(rows)} runs)")
 
 
-def floor_run(ticks: int, tmp: str) -> float:
-    """Wall s per sim s of the empty lockstep round trip (``bench/bench_floor.py``) over ``ticks`` ticks."""
+def floor_run(ticks: int, tmp: str, pinned: bool = False) -> tuple[float, float]:
+    """Wall s per sim s of the empty lockstep round trip (``bench/bench_floor.py``) over ``ticks`` ticks,
+    and its simulator's process CPU per tick (ms); ``pinned``: with the nodes' pinned inputs."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("bench_floor", os.path.join(REPO, "bench", "bench_floor.py"))
     floor = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(floor)
-    res = floor.one_run(ticks, 0.0, tmp)
+    res = floor.one_run(ticks, 0.0, tmp, pinned)
     return res["wall_s"] / (res["ticks"] * floor.PERIOD_NS * 1e-9), res["sim_cpu_s"] / res["ticks"] * 1e3
 
 
@@ -171,6 +176,8 @@ def main() -> None:
     )  # fmt: skip
     ap.add_argument("--lockstep-only", action="store_true", help="only the lockstep runs (and their floor runs)")
     ap.add_argument("--no-floor", action="store_true", help="do not pair each lockstep run with a run of the empty-transport floor")
+    ap.add_argument("--pinned-floor", action="store_true",
+                    help="also pair each lockstep run with the floor run with the nodes' pinned inputs (what pinning costs the transport)")
     ap.add_argument("--json", metavar="FILE", help="write the lockstep and floor figures (with the commit and the load) to FILE")
     args = ap.parse_args()
     if args.markers_ab:
@@ -182,6 +189,7 @@ def main() -> None:
         pairs: list[tuple[float, float]] = []
         pieces: list[dict] = []
         floor_cpu: list[float] = []
+        pinned_floor: list[float] = []
         for r in range(args.runs):
             t0 = time.monotonic()
             res = run_graph("lockstep", args.period, tmp, steps=args.steps)
@@ -196,6 +204,10 @@ def main() -> None:
                 floor_cpu.append(f_cpu)
                 print(f"  empty-transport floor, {s.ticks} ticks: {f:.2f} wall s per sim s -> lockstep / floor = {s.wall_per_sim / f:.2f} "
                       f"(floor simulator process CPU {f_cpu:.3f} ms per tick)")
+                if args.pinned_floor:
+                    fp, _ = floor_run(s.ticks, tmp, pinned=True)
+                    pinned_floor.append(fp)
+                    print(f"  the same with the nodes' pinned inputs: {fp:.2f} wall s per sim s -> lockstep / pinned floor = {s.wall_per_sim / fp:.2f}")
             tc = s.tick_compute
             pieces.append({"sim_work_p50_ms": tc["p50"] * 1e3, "load_average": os.getloadavg()[0], "sim_cpu_per_tick_ms": getattr(s, "cpu_per_tick_ms", None),
                            **{f"{name}_callback_p50_ms": st["callback_s"]["p50"] * 1e3 for name, st in res["controllers"].items()},
@@ -225,6 +237,8 @@ def main() -> None:
                                "ratio": ratios.tolist(), "ratio_median": float(np.median(ratios)),
                                "lockstep_median": float(np.median(a[:, 0])), "floor_median": float(np.median(a[:, 1])), "runs": pieces,
                                "floor_sim_cpu_per_tick_ms": floor_cpu, "floor_sim_cpu_median_ms": float(np.median(floor_cpu)),
+                               "pinned_floor_wall_per_sim": pinned_floor,
+                               "ratio_to_pinned_floor": (a[:, 0] / np.array(pinned_floor)).tolist() if pinned_floor else [],
                                "median": {k: med(k) for k in pieces[0]}}, fh, indent=1)  # fmt: skip
         if args.lockstep_only:
             return
