@@ -3,8 +3,14 @@
 The loop is the lockstep graph's (tuned gains, 4 steps from the perturbed x*, 1 kHz), with every
 message built and read back as the nodes do it, so each line is the work one node does per tick:
 
-* simulator: ``Plant.sense``, the sensor messages, ``/biped/state``, reading the two commands, ``Plant.step``;
-* controllers: measurement from the messages + ``command``, and the command message.
+* simulator: ``Plant.sense``, the sensor messages, ``/biped/state``, reading the two commands (decoding
+  their bytes), ``Plant.step``;
+* controllers: measurement from the messages (views decoded from their bytes, as the nodes' pinned
+  inputs hand them on; the decoding is not timed) + ``command``, and the command message.
+
+The messages are what the nodes publish at this commit: the CDR bytes of :mod:`biped_bag.cdr` writers,
+or (before the writers) rclpy messages refilled in place, whose serialization happens at publish and is
+not timed here (on this machine ``publish(msg)`` of a JointState costs ~9 us more CPU than ``publish(bytes)``).
 
 Publishing, taking and the wake-ups of the three processes are not in here (``bench/bench_floor.py``
 measures those: the empty round trip), nor the cache misses of three processes sharing two cores (in
@@ -71,37 +77,68 @@ def run(ticks: int, clock=time.perf_counter) -> dict:
             t0 = clock()
             f = plant.sense()
             t1 = clock()
-            m = [
-                conv.local_joint_state_to_msg(HUMAN, f.human.q, f.human.dq, stamp_ns=ns, out=buf.get(0)),
-                conv.phase_to_msg(f.phase, stamp_ns=ns, out=buf.get(1)),
-                conv.local_joint_state_to_msg(PROSTHESIS, f.prosthesis_q, f.prosthesis_dq, stamp_ns=ns, out=buf.get(2)),
-                conv.imu_to_msg(f.imu[Stance.LEFT], stamp_ns=ns, frame_id="left_thigh", out=buf.get(3)),
-                conv.imu_to_msg(f.imu[Stance.RIGHT], stamp_ns=ns, frame_id="right_thigh", out=buf.get(4)),
-            ]
-            buf.update(enumerate(m))
+            out = sensor_out(f, ns, buf)
+            buf.update(zip((10, 11, 12, 13, 14), out))
             t2 = clock()
-            buf[5] = conv.state_to_msg(state.x, state.stance, stamp_ns=ns, out=buf.get(5))
+            buf[15] = state_out(state, ns, buf)
             t3 = clock()
+            # what the controllers receive: views of the published bytes (biped_bag.cdr), as their pinned inputs
+            # decode them (the bytes of a message: rclpy serializes it at publish, not timed here)
+            m = [decode(o if isinstance(o, bytes) else serialize_message(o)) for decode, o in zip(decoders, out)]
+            t3b = clock()
             uh = hc.command(conv.human_measurement_from_msgs(m[0], m[1]))
             t4 = clock()
             up = pc.command(conv.prosthesis_measurement_from_msgs(m[2], m[3], m[4], m[1]))
             t5 = clock()
-            buf[6] = conv.effort_command_to_msg(HUMAN, uh, stamp_ns=ns, out=buf.get(6))
-            buf[7] = conv.effort_command_to_msg(PROSTHESIS, up, stamp_ns=ns, out=buf.get(7))
+            ch, cp = command_out(uh, up, ns, buf)
+            buf[16], buf[17] = ch, cp
             t6 = clock()
-            u = conv.combine_commands(
-                {HUMAN.name: conv.effort_command_from_msg(HUMAN, buf[6]), PROSTHESIS.name: conv.effort_command_from_msg(PROSTHESIS, buf[7])}
-            )
+            raw = [c if isinstance(c, bytes) else serialize_message(c) for c in (ch, cp)]
+            t6b = clock()
+            u = conv.combine_commands({HUMAN.name: conv.effort_command_from_msg(HUMAN, cdr.decode_joint_state(raw[0])),
+                                       PROSTHESIS.name: conv.effort_command_from_msg(PROSTHESIS, cdr.decode_joint_state(raw[1]))})  # fmt: skip
             t7 = clock()
             reason = plant.step(u).fall_reason
             t8 = clock()
             if record:
-                for key, dt in (("sense", t1 - t0), ("to_msgs", t2 - t1), ("state_msg", t3 - t2), ("human", t4 - t3),
-                                ("prosthesis", t5 - t4), ("cmd_msgs", t6 - t5), ("from_cmd", t7 - t6), ("advance", t8 - t7)):  # fmt: skip
+                for key, dt in (("sense", t1 - t0), ("to_msgs", t2 - t1), ("state_msg", t3 - t2), ("human", t4 - t3b),
+                                ("prosthesis", t5 - t4), ("cmd_msgs", t6 - t5), ("from_cmd", t7 - t6b), ("advance", t8 - t7)):  # fmt: skip
                     times[key].append(dt)
             if reason:
                 raise RuntimeError(f"the walk fell: {reason}")
 
+    from biped_bag import cdr
+
+    decoders = (cdr.decode_joint_state, cdr.decode_joint_state, cdr.decode_joint_state, cdr.decode_imu, cdr.decode_imu)
+    if hasattr(conv, "local_joint_state_writer"):  # the nodes publish CDR bytes from writers (biped_bag.cdr)
+        w = {"h": conv.local_joint_state_writer(HUMAN), "p": conv.local_joint_state_writer(PROSTHESIS), "ph": conv.phase_writer(),
+             "l": conv.imu_writer("left_thigh"), "r": conv.imu_writer("right_thigh"), "st": conv.state_writer(),
+             "uh": conv.effort_command_writer(HUMAN), "up": conv.effort_command_writer(PROSTHESIS)}  # fmt: skip
+
+        def sensor_out(f, ns, buf):
+            return [conv.local_joint_state_to_cdr(w["h"], f.human.q, f.human.dq, stamp_ns=ns), conv.phase_to_cdr(w["ph"], f.phase, stamp_ns=ns),
+                    conv.local_joint_state_to_cdr(w["p"], f.prosthesis_q, f.prosthesis_dq, stamp_ns=ns),
+                    conv.imu_to_cdr(w["l"], f.imu[Stance.LEFT], stamp_ns=ns), conv.imu_to_cdr(w["r"], f.imu[Stance.RIGHT], stamp_ns=ns)]  # fmt: skip
+
+        def state_out(state, ns, buf):
+            return conv.state_to_cdr(w["st"], state.x, state.stance, stamp_ns=ns)
+
+        def command_out(uh, up, ns, buf):
+            return conv.effort_command_to_cdr(w["uh"], uh, stamp_ns=ns), conv.effort_command_to_cdr(w["up"], up, stamp_ns=ns)
+    else:  # before the writers: rclpy messages refilled in place
+        def sensor_out(f, ns, buf):
+            return [conv.local_joint_state_to_msg(HUMAN, f.human.q, f.human.dq, stamp_ns=ns, out=buf.get(10)),
+                    conv.phase_to_msg(f.phase, stamp_ns=ns, out=buf.get(11)),
+                    conv.local_joint_state_to_msg(PROSTHESIS, f.prosthesis_q, f.prosthesis_dq, stamp_ns=ns, out=buf.get(12)),
+                    conv.imu_to_msg(f.imu[Stance.LEFT], stamp_ns=ns, frame_id="left_thigh", out=buf.get(13)),
+                    conv.imu_to_msg(f.imu[Stance.RIGHT], stamp_ns=ns, frame_id="right_thigh", out=buf.get(14))]  # fmt: skip
+
+        def state_out(state, ns, buf):
+            return conv.state_to_msg(state.x, state.stance, stamp_ns=ns, out=buf.get(15))
+
+        def command_out(uh, up, ns, buf):
+            return (conv.effort_command_to_msg(HUMAN, uh, stamp_ns=ns, out=buf.get(16)),
+                    conv.effort_command_to_msg(PROSTHESIS, up, stamp_ns=ns, out=buf.get(17)))  # fmt: skip
     loop(300, False)  # warm up
     loop(ticks, True)
     return {key: np.array(v) for key, v in times.items()}
