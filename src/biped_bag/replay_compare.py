@@ -83,8 +83,9 @@ class CompareResult:
         Stamps (ns) with a recorded command that the replayed node did not answer.
     extra : list of int
         Stamps the replayed node answered that have no recorded command.
-    frame_mismatches : int
-        Ticks answered by the control law in one run and by the safe command in the other.
+    kind_mismatches : int
+        Ticks answered by the control law in one run and by the safe command in the other (the kinds of
+        the commands' status, ``/<subsystem>/command_status``).
     parameters : dict
         The parameters the replayed node was started with.
     changes_applied : int
@@ -97,7 +98,7 @@ class CompareResult:
     max_abs_diff: np.ndarray = field(default_factory=lambda: np.zeros(3))
     missing: list = field(default_factory=list)
     extra: list = field(default_factory=list)
-    frame_mismatches: int = 0
+    kind_mismatches: int = 0
     parameters: dict = field(default_factory=dict)
     changes_applied: int = 0
 
@@ -113,8 +114,8 @@ class CompareResult:
             lines.append(f"{len(self.missing)} recorded commands were not replayed (first at t = {self.missing[0] / 1e9:.4f} s)")
         if self.extra:
             lines.append(f"{len(self.extra)} replayed commands have no recorded counterpart")
-        if self.frame_mismatches:
-            lines.append(f"{self.frame_mismatches} ticks answered by the control law in one run and the safe command in the other")
+        if self.kind_mismatches:
+            lines.append(f"{self.kind_mismatches} ticks answered by the control law in one run and the safe command in the other")
         verdict = "identical" if self.ok(tolerance) else "DIFFERENT"
         lines.append(f"result: {verdict} (tolerance {tolerance:g} N m)")
         return "\n".join(lines)
@@ -154,21 +155,48 @@ def sensor_messages(bag: Bag, node: str) -> list[SensorMessage]:
     return out
 
 
+def command_kinds(statuses) -> dict[int, str]:
+    """``{stamp: kind}`` from command-status messages (``/<subsystem>/command_status``, in order).
+
+    A command whose stamp has no status is the control law's (see
+    :func:`biped_ros.conversions.command_status_msg`); a status that does not parse is skipped.
+    """
+    from biped_ros.conversions import MessageError, command_kind_from_status
+
+    out = {}
+    for msg in statuses:
+        try:
+            stamp, kind = command_kind_from_status(msg)
+        except MessageError:
+            continue
+        out[stamp] = kind
+    return out
+
+
 def recorded_commands(bag: Bag, node: str) -> dict[int, tuple[np.ndarray, str]]:
-    """``{stamp: (torques, frame_id)}`` of the node's recorded commands (``stale`` ones left out)."""
-    from biped_ros.controller_node import STALE_FRAME
+    """``{stamp: (torques, kind)}`` of the node's recorded commands, ``kind`` ``'control_law'`` or ``'safe'``
+    (the ``'stale'`` ones, held while the inputs were silent and answering no tick, left out).
+
+    The kinds come from the bag's ``/<subsystem>/command_status``; bags recorded before that topic existed
+    marked safe and stale commands in ``header.frame_id`` (``'safe'``, ``'stale'``), which is read then.
+    """
+    from biped_ros.conversions import COMMAND_LAW, COMMAND_STALE
     from biped_ros.stamps import ns_from_stamp
-    from biped_ros.topics import command_topic
+    from biped_ros.topics import command_status_topic, command_topic
 
     sub = _subsystem(node)
-    name = command_topic(sub).name
-    if name not in {t.name for t in bag.info.topics}:
+    name, status = command_topic(sub).name, command_status_topic(sub).name
+    present = {t.name for t in bag.info.topics}
+    if name not in present:
         raise CompareError(f"bag {str(bag.path)!r} has no {name} topic: nothing to compare with")
+    kinds = command_kinds(msg for _t, _l, msg in bag.messages([status])) if status in present else {}
     out = {}
     for _topic, _log, msg in bag.messages([name]):
-        if msg.header.frame_id == STALE_FRAME:
+        stamp = ns_from_stamp(msg.header.stamp)
+        kind = kinds.get(stamp) or (msg.header.frame_id or COMMAND_LAW)  # old bags: the kind in frame_id
+        if kind == COMMAND_STALE:
             continue
-        out[ns_from_stamp(msg.header.stamp)] = (np.array(msg.effort, dtype=float), msg.header.frame_id)
+        out[stamp] = (np.array(msg.effort, dtype=float), kind)
     return out
 
 
@@ -258,7 +286,7 @@ def compare(
     from biped_ros.launcher import ProcessGroup, describe_returncode
     from biped_ros.run_walking import NODE_MODULES
     from biped_ros.stamps import ns_from_stamp
-    from biped_ros.topics import command_topic, create_publisher, qos, sensor_topics
+    from biped_ros.topics import command_status_topic, command_topic, create_publisher, qos, sensor_topics
 
     sub = _subsystem(node)
     bag = open_bag(bag_path)
@@ -296,15 +324,17 @@ def compare(
             child = group.start(node, argv, log_path=log_path)
             driver = rclpy.create_node("replay_compare", context=ctx)
             pubs = {t.name: create_publisher(driver, t) for t in sensor_topics(node)}
-            got: dict[int, tuple[np.ndarray, str]] = {}
+            got: dict[int, np.ndarray] = {}
+            statuses: list = []
 
             def on_command(msg):
-                got[ns_from_stamp(msg.header.stamp)] = (effort_command_from_msg(sub, msg), msg.header.frame_id)
+                got[ns_from_stamp(msg.header.stamp)] = effort_command_from_msg(sub, msg)
 
-            cmd_topic = command_topic(sub)
+            cmd_topic, status_topic = command_topic(sub), command_status_topic(sub)
             from biped_ros.topics import message_class
 
             cmd_sub = driver.create_subscription(message_class(cmd_topic.msg_type), cmd_topic.name, on_command, qos(1000))
+            driver.create_subscription(message_class(status_topic.msg_type), status_topic.name, statuses.append, qos(1000))
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(driver)
 
@@ -365,9 +395,10 @@ def compare(
                 driver.destroy_node()
             rclpy.try_shutdown(context=ctx)
 
-    from biped_ros.controller_node import STALE_FRAME
+    from biped_ros.conversions import COMMAND_LAW, COMMAND_STALE
 
-    replayed = {k: v for k, v in got.items() if v[1] != STALE_FRAME}
+    kinds = command_kinds(statuses)
+    replayed = {k: (u, kinds.get(k, COMMAND_LAW)) for k, u in got.items() if kinds.get(k) != COMMAND_STALE}
     diffs = []
     for stamp in sorted(rec_cmds):
         if stamp not in replayed:
@@ -375,7 +406,7 @@ def compare(
             continue
         (u_rec, f_rec), (u_rep, f_rep) = rec_cmds[stamp], replayed[stamp]
         diffs.append(np.abs(u_rep - u_rec))
-        result.frame_mismatches += int(f_rec != f_rep)
+        result.kind_mismatches += int(f_rec != f_rep)
     result.extra = sorted(set(replayed) - set(rec_cmds))
     result.compared = len(diffs)
     if diffs:

@@ -218,6 +218,21 @@ TOPICS: tuple[Topic, ...] = (
         "left leg torques (N m) in effort",
     ),
     Topic(
+        "/human/command_status",
+        "diagnostic_msgs/msg/DiagnosticArray",
+        "human_controller",
+        "kind of the /human/effort_command of the same stamp when it is not the control law's: one status whose "
+        "key 'command' is 'safe' (a tick answered with the safe command: rejected input, controller failure) or "
+        "'stale' (the safe command held while the inputs are silent), and 'control_law' on the first law command "
+        "after those; a command without a status of its stamp is the control law's",
+    ),
+    Topic(
+        "/prosthesis/command_status",
+        "diagnostic_msgs/msg/DiagnosticArray",
+        "prosthesis_controller",
+        "kind of the /prosthesis/effort_command of the same stamp, as /human/command_status",
+    ),
+    Topic(
         "/biped/state",
         "sensor_msgs/msg/JointState",
         "biped_sim",

@@ -26,8 +26,12 @@ Bad input never crashes the node, and a tick is always answered
 
 The safe command is joint damping on the subsystem's own three actuated joints,
 ``u = -safe_damping * dq``, with the last valid joint rates of its own joint-state topic (zero torque
-when none was ever received). Safe commands carry ``header.frame_id`` :data:`SAFE_FRAME` (answering a
-tick) or :data:`STALE_FRAME` (published while stale); the control law's commands have an empty one.
+when none was ever received). Every command's ``header.frame_id`` is empty (it names no frame); what kind
+of command it is goes on the node's command-status topic (``/human/command_status``,
+``/prosthesis/command_status``; :func:`biped_ros.conversions.command_status_msg`): a status with the
+command's stamp is published just before each safe command (``'safe'``: answering a tick; ``'stale'``:
+held while the inputs are silent) and before the first control-law command after those
+(``'control_law'``), so the kind of a command without a status of its stamp is the control law.
 
 ``/diagnostics`` carries one ``DiagnosticStatus`` named ``'<node>: inputs and command'`` with the
 counters as key/values (``answered``, ``safe_ticks``, ``rejected_ticks``, ``rejected <topic>``,
@@ -67,7 +71,17 @@ from biped_core.parameter_spec import ParamSpec, docstring_lines
 
 from . import diagnostics as diag
 from .controller_factory import ControllerSettings, make_controller, validate_gains
-from .conversions import MessageError, effort_command_to_msg, imu_from_msg, local_joint_state_from_msg, phase_from_msg
+from .conversions import (
+    COMMAND_LAW,
+    COMMAND_SAFE,
+    COMMAND_STALE,
+    MessageError,
+    command_status_msg,
+    effort_command_to_msg,
+    imu_from_msg,
+    local_joint_state_from_msg,
+    phase_from_msg,
+)
 from .gain_parameters import GainParameters
 from .pinned import PinnedInputs
 from .read_only_parameters import declare_read_only
@@ -79,16 +93,15 @@ from .topics import (
     IMU_RIGHT_THIGH,
     JOINT_STATES_TOPIC,
     PROSTHESIS_JOINT_STATES,
+    command_status_topic,
     command_topic,
     create_publisher,
     publish_counts,
     sensor_topics,
 )
 
-#: ``header.frame_id`` of a safe command answering a tick (rejected input, controller failure).
-SAFE_FRAME = shell.SAFE
-#: ``header.frame_id`` of a safe command published while the inputs are stale (no tick to answer).
-STALE_FRAME = shell.STALE
+#: The command-status kind of each kind of command of the shell (the law, a safe answer, a stale hold).
+COMMAND_KIND = {shell.LAW: COMMAND_LAW, shell.SAFE: COMMAND_SAFE, shell.STALE: COMMAND_STALE}
 
 #: N m s/rad: default joint damping of the safe command, and its upper bound.
 DEFAULT_SAFE_DAMPING = 5.0
@@ -191,7 +204,9 @@ class LocalControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_node_parameters)
 
         self._publisher = create_publisher(self, command_topic(subsystem))
+        self._status_publisher = create_publisher(self, command_status_topic(subsystem))
         self._command_msg = None
+        self._last_kind = shell.LAW  # a status goes out with every non-law command and the first law one after
         self.diagnostics = diag.DiagnosticsReporter(self, f"{name}: inputs and command", subsystem.name, self.diagnostics_period, clock)
         joint_topic = JOINT_STATES_TOPIC[subsystem.name].name
         actuated = np.array([subsystem.coordinate_names.index(n) for n in subsystem.input_names])
@@ -244,7 +259,11 @@ class LocalControllerNode(Node):
         self.shell.on_gains_applied(stamp_ns, description)
 
     def _publish(self, u, stamp_ns: int, kind: str) -> None:
-        msg = effort_command_to_msg(self.subsystem, u, stamp_ns=stamp_ns, out=self._command_msg, frame_id=kind)
+        if kind != shell.LAW or self._last_kind != shell.LAW:
+            # the status first: a reader that has the command can look its kind up
+            self._status_publisher.publish(command_status_msg(self.subsystem, COMMAND_KIND[kind], stamp_ns=stamp_ns, node=self.get_name()))
+        self._last_kind = kind
+        msg = effort_command_to_msg(self.subsystem, u, stamp_ns=stamp_ns, out=self._command_msg)
         self._publisher.publish(msg)  # serialized at once: the message is refilled next tick
         self._command_msg = msg
 

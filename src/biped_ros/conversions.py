@@ -298,13 +298,67 @@ def prosthesis_measurement_from_msgs(joint_states, imu_left, imu_right, phase_ms
 # --- effort commands -------------------------------------------------------------------------------
 
 
-def effort_command_to_msg(subsystem: Subsystem, u, *, stamp_ns: int, out=None, frame_id: str = ""):
+def effort_command_to_msg(subsystem: Subsystem, u, *, stamp_ns: int, out=None):
     """``/human/effort_command`` or ``/prosthesis/effort_command``: torques (N m) in ``effort``.
 
-    ``out``: a message of an earlier call to fill in place (see :func:`joint_state_msg`).
-    ``frame_id``: ``""`` for the control law's command; the controller nodes mark their safe commands
-    (see :mod:`biped_ros.controller_node`)."""
-    return joint_state_msg(subsystem.input_names, effort=u, stamp_ns=stamp_ns, frame_id=frame_id, out=out)
+    ``out``: a message of an earlier call to fill in place (see :func:`joint_state_msg`). The header's
+    ``frame_id`` is empty: what kind of command it is (control law, safe, stale) is on the subsystem's
+    command-status topic (:func:`command_status_msg`)."""
+    return joint_state_msg(subsystem.input_names, effort=u, stamp_ns=stamp_ns, out=out)
+
+
+# --- command status ---------------------------------------------------------------------------------
+
+#: Kinds of command, the value of the key :data:`COMMAND_KEY` of a command status.
+COMMAND_LAW, COMMAND_SAFE, COMMAND_STALE = "control_law", "safe", "stale"
+COMMAND_KINDS = (COMMAND_LAW, COMMAND_SAFE, COMMAND_STALE)
+#: The key of the command status that names the kind of the command of the same stamp.
+COMMAND_KEY = "command"
+#: ``DiagnosticStatus`` level of each kind: the law OK, a safe answer WARN, a command held on stale inputs ERROR.
+COMMAND_LEVELS = {COMMAND_LAW: b"\x00", COMMAND_SAFE: b"\x01", COMMAND_STALE: b"\x02"}
+
+
+def command_status_msg(subsystem: Subsystem, kind: str, *, stamp_ns: int, node: str, message: str = ""):
+    """``/human/command_status`` or ``/prosthesis/command_status``: what the command stamped ``stamp_ns`` is.
+
+    A ``diagnostic_msgs/DiagnosticArray`` with the command's stamp and one ``DiagnosticStatus``: name
+    ``'<node>: command'``, hardware id the subsystem, level OK / WARN / ERROR for ``kind``
+    ``'control_law'`` / ``'safe'`` / ``'stale'``, and the key ``'command'`` = ``kind``. The controller nodes
+    publish one with each command that is not the control law's and with the first law command after
+    such (:mod:`biped_ros.controller_node`): the kind of any other command is the control law.
+
+    Raises
+    ------
+    ValueError
+        If ``kind`` is not one of :data:`COMMAND_KINDS`.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    if kind not in COMMAND_LEVELS:
+        raise ValueError(f"command kind {kind!r} is not one of {COMMAND_KINDS}")
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.status = [DiagnosticStatus(level=COMMAND_LEVELS[kind], name=f"{node}: command", message=message or kind,
+                                   hardware_id=subsystem.name, values=[KeyValue(key=COMMAND_KEY, value=kind)])]  # fmt: skip
+    return msg
+
+
+def command_kind_from_status(msg) -> tuple[int, str]:
+    """(stamp in ns, kind) of a command-status message (:func:`command_status_msg`).
+
+    Raises
+    ------
+    MessageError
+        If the message has not exactly one status with a ``'command'`` key naming a known kind.
+    """
+    from .stamps import ns_from_stamp
+
+    if len(msg.status) != 1:
+        raise MessageError(f"a command status must hold one DiagnosticStatus, got {len(msg.status)}")
+    kinds = [kv.value for kv in msg.status[0].values if kv.key == COMMAND_KEY]
+    if len(kinds) != 1 or kinds[0] not in COMMAND_KINDS:
+        raise MessageError(f"a command status must have one key {COMMAND_KEY!r} in {COMMAND_KINDS}, got {kinds}")
+    return ns_from_stamp(msg.header.stamp), kinds[0]
 
 
 def effort_command_from_msg(subsystem: Subsystem, msg) -> np.ndarray:

@@ -40,6 +40,8 @@ IMU_RIGHT_THIGH = topic("/imu/right_thigh")
 GAIT_PHASE = topic("/gait/phase")
 HUMAN_EFFORT_COMMAND = topic("/human/effort_command")
 PROSTHESIS_EFFORT_COMMAND = topic("/prosthesis/effort_command")
+HUMAN_COMMAND_STATUS = topic("/human/command_status")
+PROSTHESIS_COMMAND_STATUS = topic("/prosthesis/command_status")
 BIPED_STATE = topic("/biped/state")
 DIAGNOSTICS = topic("/diagnostics")
 BIPED_MARKERS = topic("/biped/markers")
@@ -70,18 +72,28 @@ assert all(t.publisher == SIM_NODE for t in SIM_PUBLISHED)
 #: The command topic of each subsystem, and the node that publishes it.
 COMMAND_TOPIC: dict[str, Topic] = {HUMAN.name: HUMAN_EFFORT_COMMAND, PROSTHESIS.name: PROSTHESIS_EFFORT_COMMAND}
 NODE_OF_SUBSYSTEM: dict[str, str] = {name: t.publisher for name, t in COMMAND_TOPIC.items()}
+#: The command-status topic of each subsystem: the kind of a command that is not the control law's.
+COMMAND_STATUS_TOPIC: dict[str, Topic] = {HUMAN.name: HUMAN_COMMAND_STATUS, PROSTHESIS.name: PROSTHESIS_COMMAND_STATUS}
+assert all(COMMAND_STATUS_TOPIC[n].publisher == t.publisher for n, t in COMMAND_TOPIC.items())
 #: The local joint-state topic of each subsystem (what its safe command takes the joint rates from).
 JOINT_STATES_TOPIC: dict[str, Topic] = {HUMAN.name: HUMAN_JOINT_STATES, PROSTHESIS.name: PROSTHESIS_JOINT_STATES}
 
 
 #: Topics the graph's own nodes publish (simulator, then the controllers' commands and diagnostics): what
 #: a recorder must subscribe to before tick 0 (the simulator's ``wait_for_nodes``).
-GRAPH_PUBLISHED: tuple[Topic, ...] = SIM_PUBLISHED + (HUMAN_EFFORT_COMMAND, PROSTHESIS_EFFORT_COMMAND, DIAGNOSTICS)
+GRAPH_PUBLISHED: tuple[Topic, ...] = SIM_PUBLISHED + (
+    HUMAN_EFFORT_COMMAND, PROSTHESIS_EFFORT_COMMAND, HUMAN_COMMAND_STATUS, PROSTHESIS_COMMAND_STATUS, DIAGNOSTICS,
+)
 
 
 def command_topic(subsystem: Subsystem) -> Topic:
     """The effort-command topic of ``subsystem`` (``layout.HUMAN`` or ``layout.PROSTHESIS``)."""
     return COMMAND_TOPIC[subsystem.name]
+
+
+def command_status_topic(subsystem: Subsystem) -> Topic:
+    """The command-status topic of ``subsystem`` (see :func:`biped_ros.conversions.command_status_msg`)."""
+    return COMMAND_STATUS_TOPIC[subsystem.name]
 
 
 def sensor_topics(node_name: str) -> tuple[Topic, ...]:

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import itertools
 import os
-import random
 import re
 import signal
 import subprocess
@@ -15,17 +13,15 @@ from pathlib import Path
 
 import pytest
 
+from tests.domains import fresh_domain
+
 REPO = Path(__file__).resolve().parents[2]
-_MAX_DOMAIN = 101  # Fast DDS on Linux: valid ids 0..101
-_start = int(os.environ.get("ROS_DOMAIN_ID", random.randint(0, _MAX_DOMAIN)))
-# consecutive tests get consecutive domains, starting from the run's own (test.sh draws it at random)
-_domains = (d % (_MAX_DOMAIN + 1) for d in itertools.count(_start + 1))
 
 
 @pytest.fixture()
 def domain_id() -> int:
     """A ROS domain of its own for this test (the recorder and the test's nodes meet there)."""
-    return next(_domains)
+    return fresh_domain()
 
 
 def ros_env(domain: int) -> dict[str, str]:

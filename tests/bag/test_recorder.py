@@ -9,6 +9,8 @@ import sys
 import time
 
 import pytest
+
+from tests.domains import fresh_domain
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
@@ -168,7 +170,7 @@ def test_replay_rate_2_into_fresh_recorder(ros, spawn, tmp_path, domain_id):
     latched = original.info.topic("/test/latched")
     assert latched.offered_qos_profiles[0]["durability"] == "transient_local"
 
-    replay_domain = (domain_id + 50) % 102  # fresh graph: nothing of the first recording lingers
+    replay_domain = fresh_domain()  # fresh graph: nothing of the first recording lingers
     out = tmp_path / "replayed"
     rec2 = spawn(recorder_args(out), domain=replay_domain)
     rec2.wait_for_line(r"recording to", timeout=20)

@@ -6,14 +6,14 @@ reproduces a controller's commands from the bag (identical gains: <= 1e-9; anoth
 from __future__ import annotations
 
 import json
-import random
 import re
 import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
+
+from tests.domains import fresh_domain
 
 from biped_bag.bag import open_bag, parameter_history, parameters_at
 
@@ -49,7 +49,7 @@ def compare_figures(out: str):
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recorded")
-    domain = random.SystemRandom().randint(10, 101)
+    domain = fresh_domain()
     bag_dir, logs, summary = tmp / "bag", tmp / "logs", tmp / "summary.json"
     run = biped_run(["--steps", str(STEPS), *SHORT_RUN, "--bag", str(bag_dir), "--log-dir", str(logs), "--summary", str(summary)], domain)
     assert run.returncode in (0, 1), (run.stdout, run.stderr)  # walked or fell
@@ -73,6 +73,28 @@ def test_zero_drops_every_published_message_is_in_the_bag(recorded_run):
     assert {"/human/effort_command", "/prosthesis/effort_command", "/diagnostics", "/biped/state"} <= set(published)
     assert {t: in_bag.get(t) for t in published} == published
     print(f"\n{s.ticks} ticks, {sum(published.values())} messages of the graph published and recorded: {published}")
+
+
+def test_commands_name_no_frame_and_each_status_names_a_recorded_command(recorded_run):
+    """The kind of a command is on its controller's command-status topic, stamped like the command; the
+    commands' frame ids stay empty (a frame id names a coordinate frame)."""
+    from biped_bag.replay_compare import command_kinds, recorded_commands
+    from biped_core.layout import SUBSYSTEMS
+    from biped_ros.stamps import ns_from_stamp
+    from biped_ros.topics import command_status_topic, command_topic
+
+    bag = open_bag(recorded_run["bag"])
+    present = {t.name for t in bag.info.topics}
+    for sub in SUBSYSTEMS:
+        stamps = [ns_from_stamp(m.header.stamp) for _t, _l, m in bag.messages([command_topic(sub).name]) if m.header.frame_id == ""]
+        assert len(stamps) == next(t.message_count for t in bag.info.topics if t.name == command_topic(sub).name)
+        status = command_status_topic(sub).name
+        assert status in present  # the recorder subscribed before tick 0, whether or not a status came
+        kinds = command_kinds(m for _t, _l, m in bag.messages([status]))
+        assert set(kinds) <= set(stamps)  # each status names a command of the bag
+        law = recorded_commands(bag, command_topic(sub).publisher)
+        # the ticks of the run were answered by the law (the end of the run: stale commands, left out)
+        assert sum(1 for _u, kind in law.values() if kind == "control_law") == recorded_run["summary"].ticks
 
 
 def test_initial_gains_are_in_the_bag(recorded_run):
@@ -119,7 +141,7 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
 
     from biped_ros.topics import DIAGNOSTICS, GRAPH_PUBLISHED, message_class
 
-    domain = random.SystemRandom().randint(10, 101)
+    domain = fresh_domain()
     bag_dir, logs = tmp_path / "bag", tmp_path / "logs"
     proc = subprocess.Popen(
         [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(STEPS), *SHORT_RUN, "--bag", str(bag_dir), "--bag-clock", "wall", "--log-dir", str(logs),
@@ -188,7 +210,6 @@ def test_recorded_run_reads_in_rosbags_and_mcap_ros2(recorded_run, tmp_path):
     """Every message of a ``biped-run`` bag (the recorder's parameter snapshot included) deserializes with
     rosbags and mcap_ros2, and the file carries rosbag2's metadata record; the same after the file was cut
     (a killed recorder) and ``biped-bag recover``ed."""
-    import shutil
 
     from .readers import check_bag_reads_everywhere
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import sys
 import time
 
 import numpy as np
 import pytest
+
+from tests.domains import fresh_domain
 from rclpy.serialization import serialize_message
 
 from biped_core.layout import HUMAN, NQ, NX, PROSTHESIS, Stance
@@ -232,7 +233,7 @@ def _record_one_step(tmp, attempt):
     from biped_ros.summary import RunSummary
     from biped_ros.topics import HUMAN_NODE, SIM_NODE
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.SystemRandom().randint(10, 101)),
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")  # fmt: skip
     bag_dir, summary_file = tmp / f"bag{attempt}", tmp / f"summary{attempt}.json"
     group = ProcessGroup(env, grace=5.0)

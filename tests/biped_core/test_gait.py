@@ -8,7 +8,7 @@ import pytest
 from biped_core.errors import GaitFileError
 from biped_core.gait import Gait
 from biped_core.gait_check import check_gait
-from biped_core.gait_design import DesignSpec, DesignVector, design_gait, equality_residuals, solve_step
+from biped_core.gait_design import DesignVector, design_gait, equality_residuals, solve_step
 from biped_core.kinematics import phase
 from biped_core.layout import NQ, NX, Stance, mirror_u, mirror_x
 

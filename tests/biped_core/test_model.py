@@ -1,7 +1,5 @@
 """The rigid-tree model and its stance dynamics (Pinocchio), checked against physics and each other."""
 
-import json
-from importlib import resources
 
 import numpy as np
 import pytest

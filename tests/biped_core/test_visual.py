@@ -11,7 +11,6 @@ from biped_core.simulate import simulate, simulate_sampled
 from biped_core.visual import (
     POINT_NAMES,
     SEGMENTS,
-    Trajectory,
     TrajectoryFileError,
     head_length,
     load_trajectory,

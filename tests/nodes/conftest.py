@@ -7,19 +7,18 @@ discovery, so tests never hear each other or another run on the machine.
 from __future__ import annotations
 
 import os
-import random
 import sys
 import time
 
 import pytest
 
-#: Domain ids the tests draw from (Fast DDS on Linux: 0..101).
-DOMAIN_RANGE = (10, 101)
+from tests.domains import fresh_domain
+
 
 
 @pytest.fixture()
 def domain_id() -> int:
-    return random.SystemRandom().randint(*DOMAIN_RANGE)
+    return fresh_domain()
 
 
 @pytest.fixture()

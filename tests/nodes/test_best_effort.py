@@ -71,7 +71,7 @@ def test_realtime_simulator_takes_a_future_stamped_command_as_the_answer_to_its_
     node = BipedSimNode(context=ros_context, parameter_overrides=[Parameter("mode", value="realtime")])
     try:
         period = node.period_ns
-        node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.ones(3), stamp_ns=400 * period, frame_id="stale"))
+        node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.ones(3), stamp_ns=400 * period))
         assert node.scheduler.commands["human"][0] == 0 and np.array_equal(node.scheduler.commands["human"][1], np.ones(3))
         node.scheduler.tick = 1  # tick 1 published: its answer replaces the stale one
         node._on_command(HUMAN, effort_command_to_msg(HUMAN, np.full(3, 2.0), stamp_ns=period))

@@ -161,3 +161,33 @@ def test_topics_and_node_names_come_from_the_layout_table():
         assert {t.name for t in topics.sensor_topics(node)} == ALLOWED_SUBSCRIPTIONS[node]
     with pytest.raises(KeyError, match="not a controller node"):
         topics.sensor_topics("biped_sim")
+
+
+@pytest.mark.parametrize("kind", ["control_law", "safe", "stale"])
+def test_command_status_round_trip_names_the_kind_and_leaves_the_command_frameless(kind):
+    from biped_ros import diagnostics as diag
+    from biped_ros import topics
+
+    u = np.array([0.5, -1.0, 2.0])
+    cmd = conv.effort_command_to_msg(PROSTHESIS, u, stamp_ns=7_000_000)
+    assert cmd.header.frame_id == ""  # a frame id names a coordinate frame; the kind is on the status topic
+    msg = conv.command_status_msg(PROSTHESIS, kind, stamp_ns=7_000_000, node="prosthesis_controller")
+    assert conv.command_kind_from_status(msg) == (7_000_000, kind)
+    (st,) = msg.status
+    assert st.level == conv.COMMAND_LEVELS[kind] and st.hardware_id == "prosthesis" and diag.status_values(st) == {"command": kind}
+    # the topic table gives each controller one status topic next to its command topic, in the graph's published set
+    t = topics.command_status_topic(PROSTHESIS)
+    assert t.publisher == topics.command_topic(PROSTHESIS).publisher and t.msg_type == "diagnostic_msgs/msg/DiagnosticArray"
+    assert t in topics.GRAPH_PUBLISHED and topics.command_status_topic(HUMAN) in topics.GRAPH_PUBLISHED
+
+
+def test_bad_command_statuses_are_rejected():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    with pytest.raises(ValueError, match="command kind 'unsafe' is not one of"):
+        conv.command_status_msg(HUMAN, "unsafe", stamp_ns=0, node="human_controller")
+    with pytest.raises(MessageError, match="one DiagnosticStatus, got 0"):
+        conv.command_kind_from_status(DiagnosticArray())
+    bad = DiagnosticArray(status=[DiagnosticStatus(values=[KeyValue(key="command", value="maybe")])])
+    with pytest.raises(MessageError, match="one key 'command'"):
+        conv.command_kind_from_status(bad)

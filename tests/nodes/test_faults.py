@@ -142,7 +142,7 @@ def test_bad_input_is_answered_with_the_safe_command_and_reported(rig, case):
 
     # the tick is answered, with its stamp, by the safe command: damping on the last VALID rates (this
     # tick's when its own joint states are valid, the previous tick's otherwise)
-    assert u is not None and rig.frames[stamp] == "safe"
+    assert u is not None and rig.kind(stamp) == "safe"
     own_joint_states_bad = topic == joint_topic(rig)
     np.testing.assert_array_equal(u, expected_safe(rig, dq_valid if own_joint_states_bad else dq_now))
 
@@ -155,7 +155,7 @@ def test_bad_input_is_answered_with_the_safe_command_and_reported(rig, case):
 
     # the node is alive and back to the control law, and says so
     u2 = rig.tick(Stance.RIGHT)
-    assert u2 is not None and rig.frames[rig.tick_ns - MS] == ""
+    assert u2 is not None and rig.kind(rig.tick_ns - MS) == "control_law"
     np.testing.assert_array_equal(u2, rig.expected(rig.node.gains.active))
     st = wait_for_status(rig, lambda s: s.level == OK and "after 1 safe ticks" in s.message)
     assert rig.node.stats()["safe_ticks"] == 1 and rig.node.stats()["rejected_by_topic"][topic] == 1
@@ -181,7 +181,7 @@ def test_safe_command_is_zero_torque_without_valid_rates(rig):
     msgs[joint_topic(rig)].velocity[0] = math.nan  # the very first tick is bad: no valid rates yet
     u = rig.tick(Stance.RIGHT, msgs)
     np.testing.assert_array_equal(u, np.zeros(3))
-    assert rig.frames[0] == "safe"
+    assert rig.kind(0) == "safe"
 
 
 def test_out_of_order_stamps_are_rejected_and_the_tick_still_answered(ros_context):
@@ -197,7 +197,7 @@ def test_out_of_order_stamps_are_rejected_and_the_tick_still_answered(ros_contex
         js = joint_topic(rig)
         msgs[js].header.stamp.nanosec = 1 * MS  # ... but its joint states say tick 1
         u = rig.tick(Stance.RIGHT, msgs)
-        assert u is not None and rig.frames[2 * MS] == "safe"
+        assert u is not None and rig.kind(2 * MS) == "safe"
         np.testing.assert_array_equal(u, expected_safe(rig, np.linspace(-1.0, 1.0, 6)))  # the rates of tick 1
         st = wait_for_status(rig, lambda s: "with the safe command" in s.message and values(s)["stamp"] == "0.002000")
         assert st.level == WARN and f"{js}: stamp not after the last tick answered (out of order or duplicate)" in st.message
@@ -219,7 +219,7 @@ def test_out_of_order_stamps_are_rejected_and_the_tick_still_answered(ros_contex
 
         # the next tick (3) is valid and answered by the control law
         u = rig.tick(Stance.RIGHT)
-        assert u is not None and rig.frames[3 * MS] == ""
+        assert u is not None and rig.kind(3 * MS) == "control_law"
     finally:
         rig.close()
 
@@ -245,11 +245,11 @@ def test_a_failing_control_law_gives_the_safe_command_and_an_error(ros_context):
             stamp = rig.tick_ns
             u = rig.tick(Stance.RIGHT)
             np.testing.assert_array_equal(u, expected_safe(rig, np.linspace(-1.0, 1.0, 3)))
-            assert rig.frames[stamp] == "safe"
+            assert rig.kind(stamp) == "safe"
             st = wait_for_status(rig, lambda s, text=text: s.level == ERROR and text in s.message)
             assert "the controller failed at t = " in st.message
         rig.node.gains.controller = real
-        assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - MS] == ""
+        assert rig.tick(Stance.RIGHT) is not None and rig.kind(rig.tick_ns - MS) == "control_law"
         assert rig.node.shell.controller_failures == 2
     finally:
         rig.close()
@@ -270,15 +270,16 @@ def test_stale_inputs_hold_the_safe_command_and_recover(ros_context):
         st = wait_for_status(rig, lambda s: s.level == ERROR)
         assert "stale input: no message on /gait/phase, /human/joint_states for 0.6 s (input_timeout 0.5 s)" in st.message
         assert "holding the safe command" in st.message and values(st)["stale_events"] == "1"
-        assert spin_until(rig.executor, lambda: "stale" in rig.frames.values(), TIMEOUT)
-        stamp = next(k for k, f in rig.frames.items() if f == "stale")
+        assert spin_until(rig.executor, lambda: "stale" in rig.statuses.values(), TIMEOUT)
+        stamp = next(k for k, f in rig.statuses.items() if f == "stale")
         assert stamp == last + 600 * MS  # the sim time extrapolated from the last tick, in whole periods
+        assert spin_until(rig.executor, lambda: stamp in rig.commands, TIMEOUT)  # the command follows its status
         np.testing.assert_array_equal(rig.commands[stamp], expected_safe(rig, dq))
 
         # inputs come back: the control law answers again, and the status says so
         rig.tick_ns = last + MS
         u = rig.tick(Stance.RIGHT)
-        assert u is not None and rig.frames[last + MS] == ""
+        assert u is not None and rig.kind(last + MS) == "control_law"
         wait_for_status(rig, lambda s: s.level == OK and "running" in s.message and values(s)["stale_commands"] == "1")
         assert rig.node.stats()["stale_events"] == 1
     finally:
@@ -306,11 +307,11 @@ def test_a_silent_topic_makes_the_ticks_safe_until_it_comes_back(ros_context):
             assert stamp not in rig.commands  # the tick waits FAULT_GRACE for the missing topic ...
             clock.t += 0.03
             assert spin_until(rig.executor, lambda: stamp in rig.commands, TIMEOUT)  # ... then is answered
-            assert rig.frames[stamp] == "safe"
+            assert rig.kind(stamp) == "safe"
             np.testing.assert_array_equal(rig.commands[stamp], expected_safe(rig, np.linspace(-1.0, 1.0, 3)))
         st = wait_for_status(rig, lambda s: s.level == ERROR and "(stale)" in s.message)
         assert f"rejected {IMU_LEFT_THIGH.name}: no message for more than 0.5 s (stale)" in st.message
-        assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - MS] == ""  # the IMU is back
+        assert rig.tick(Stance.RIGHT) is not None and rig.kind(rig.tick_ns - MS) == "control_law"  # the IMU is back
         assert rig.node.shell.safe_ticks == 3
     finally:
         rig.close()

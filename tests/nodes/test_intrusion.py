@@ -6,16 +6,17 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import sys
 import time
 
 import numpy as np
 import pytest
 
+from tests.domains import fresh_domain
+
 from biped_core.layout import Stance
 
-from .conftest import spin_until, wait_for_exit
+from .conftest import spin_until
 from .offline import default_controllers, offline_lockstep
 from .rogue import COMMANDER, IMU_NODE
 
@@ -41,7 +42,7 @@ def _walk_with_a_rogue(tmp_path, mode: str, extra=()):
     from biped_ros.summary import RunSummary
     from biped_ros.topics import DIAGNOSTICS, HUMAN_NODE, PROSTHESIS_NODE, SIM_NODE, message_class
 
-    dom = random.SystemRandom().randint(10, 101)
+    dom = fresh_domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=dom)

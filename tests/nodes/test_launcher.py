@@ -47,9 +47,28 @@ def the_bag(env):
     return open_bag(dirs[0])
 
 
-def start_launcher(env, *args, hold=True):
+def wait_in_graph(context, names, timeout: float = 60.0) -> set:
+    """Wait until every node of ``names`` is in the ROS graph of ``context``'s domain; the names seen."""
+    import rclpy
+
+    probe = rclpy.create_node("launcher_probe", context=context)
+    try:
+        deadline = time.monotonic() + timeout
+        seen: set = set()
+        while time.monotonic() < deadline:
+            seen = set(probe.get_node_names())
+            if set(names) <= seen:
+                break
+            time.sleep(0.05)
+        return seen
+    finally:
+        probe.destroy_node()
+
+
+def start_launcher(env, context, *args, hold=True):
     """Start ``biped-run`` -- with the simulator held at startup (it waits for a node that never comes)
-    unless ``hold`` is false -- and return (process, {node: pid}) once every node process runs."""
+    unless ``hold`` is false -- and return (process, {node: pid}) once every node process runs and (held)
+    every node is in the graph."""
     held = ["--wait-for", "nobody_comes"] if hold else []
     proc = subprocess.Popen(
         [sys.executable, "-m", "biped_ros.run_walking", *held, "--startup-timeout", "120", *args],
@@ -67,7 +86,9 @@ def start_launcher(env, *args, hold=True):
         if m:
             pids[m.group(1)] = int(m.group(2))
     assert set(pids) == set(NODES), f"launcher did not start every node: {pids}"
-    time.sleep(2.0)  # let the nodes come up (imports, graph discovery)
+    if hold:  # up: imported, built and discovered (unheld, the run may already be over)
+        seen = wait_in_graph(context, NODES)
+        assert set(NODES) <= seen, f"not every node joined the graph within 60 s: {sorted(seen)}"
     assert all(alive(p) for p in pids.values())
     return proc, pids
 
@@ -78,8 +99,8 @@ def finish(proc, timeout=30):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_launcher_stops_every_child_on_a_signal(ros_env, sig):
-    proc, pids = start_launcher(ros_env)
+def test_launcher_stops_every_child_on_a_signal(ros_env, ros_context, sig):
+    proc, pids = start_launcher(ros_env, ros_context)
     proc.send_signal(sig)
     code, out, err = finish(proc)
     assert code == 128 + sig, (out, err)
@@ -91,8 +112,8 @@ def test_launcher_stops_every_child_on_a_signal(ros_env, sig):
     assert {t.name for t in bag.info.topics} >= {"/recorder/parameters", "/rosout"}
 
 
-def test_launcher_notices_a_dead_child_and_stops_the_others(ros_env):
-    proc, pids = start_launcher(ros_env)
+def test_launcher_notices_a_dead_child_and_stops_the_others(ros_env, ros_context):
+    proc, pids = start_launcher(ros_env, ros_context)
     os.kill(pids["prosthesis_controller"], signal.SIGKILL)
     code, out, err = finish(proc)
     assert code == 2, (out, err)
@@ -103,8 +124,8 @@ def test_launcher_notices_a_dead_child_and_stops_the_others(ros_env):
     the_bag(ros_env).summary()
 
 
-def test_a_killed_recorder_stops_the_run_and_its_bag_is_recovered(ros_env):
-    proc, pids = start_launcher(ros_env)
+def test_a_killed_recorder_stops_the_run_and_its_bag_is_recovered(ros_env, ros_context):
+    proc, pids = start_launcher(ros_env, ros_context)
     time.sleep(1.0)  # let it write a chunk (flush period 0.5 s)
     os.kill(pids["recorder"], signal.SIGKILL)
     code, out, err = finish(proc)
@@ -127,7 +148,7 @@ def test_a_controller_killed_mid_run_stops_the_run_and_the_bag_holds_everything_
 
     probe = rclpy.create_node("kill_probe", context=ros_context)
     state = {"killed_at": None}
-    proc, pids = start_launcher(ros_env, "--steps", "50", hold=False)
+    proc, pids = start_launcher(ros_env, ros_context, "--steps", "50", hold=False)
 
     def on_clock(msg):
         tick = (msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) // 1_000_000

@@ -8,17 +8,17 @@ in-test probe node that the simulator waits for, so the probe hears tick 0).
 from __future__ import annotations
 
 import os
-import random
 import sys
 import time
 
 import numpy as np
 import pytest
 
+from tests.domains import fresh_domain
+
 from biped_core.layout import ALLOWED_SUBSCRIPTIONS, NQ, Stance
 from biped_core.simulate import simulate_sampled
 
-from .conftest import wait_for_exit
 from .offline import default_controllers, offline_lockstep, sampled_controller
 
 pytestmark = pytest.mark.ros
@@ -48,7 +48,7 @@ def lockstep_run(tmp_path_factory):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     tmp = tmp_path_factory.mktemp("lockstep")
-    dom = random.SystemRandom().randint(10, 101)
+    dom = fresh_domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=dom)
@@ -104,7 +104,7 @@ def test_controller_subscriptions_read_from_the_graph_are_exactly_the_allowed_on
     filtered out of the subscription lists. Publishers: rclpy adds ``/rosout`` and ``/parameter_events``.
     """
     from biped_ros.graph import subscriptions_of_node
-    from biped_ros.topics import COMMAND_TOPIC, NODE_OF_SUBSYSTEM
+    from biped_ros.topics import COMMAND_STATUS_TOPIC, COMMAND_TOPIC, NODE_OF_SUBSYSTEM
 
     from biped_ros.topics import DIAGNOSTICS
 
@@ -118,7 +118,7 @@ def test_controller_subscriptions_read_from_the_graph_are_exactly_the_allowed_on
         assert subs == set(allowed), f"{node_name} subscribes to {sorted(subs)}, allowed: {sorted(allowed)}"
     for sub_name, t in COMMAND_TOPIC.items():
         pubs = {name for name, _ in probe.get_publisher_names_and_types_by_node(NODE_OF_SUBSYSTEM[sub_name], "/")}
-        assert pubs - RCLPY_PUBLISHED == {t.name, DIAGNOSTICS.name}
+        assert pubs - RCLPY_PUBLISHED == {t.name, COMMAND_STATUS_TOPIC[sub_name].name, DIAGNOSTICS.name}
     executor.spin_once(timeout_sec=0.0)
 
 

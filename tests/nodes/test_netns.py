@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.domains import fresh_domain
+
 from biped_ros.launcher import ProcessGroup, netns_argv
 from biped_ros.run_walking import NETNS_ENV, netns_assignments
 
@@ -64,7 +66,7 @@ def test_netns_flag_errors(spec, message):
 
 
 def test_netns_flag_fails_before_starting_anything():
-    env = dict(os.environ, ROS_DOMAIN_ID="77")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()))
     run = subprocess.run([sys.executable, "-m", "biped_ros.run_walking", "--no-bag", "--netns", "prosthesis_controller=no_such_namespace_biped"],
                          env=env, capture_output=True, text=True, timeout=60, cwd=REPO)
     assert run.returncode == 2 and "no network namespace 'no_such_namespace_biped'" in run.stderr

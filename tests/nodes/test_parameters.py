@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from biped_core.gains import initial_gains
-from biped_core.layout import HUMAN, PROSTHESIS, Stance
+from biped_core.layout import HUMAN, Stance
 from biped_core.measurements import PhaseMeasurement
 
 from .conftest import spin_until
@@ -48,9 +48,10 @@ class Rig:
         self.driver = __import__("rclpy").create_node(f"driver_of_{self.node.get_name()}", context=ctx)
         self.pubs = {t.name: topics.create_publisher(self.driver, t) for t in topics.sensor_topics(self.node.get_name())}
         self.commands = {}
-        self.frames = {}  # stamp -> header.frame_id of the command ('' control law, 'safe', 'stale')
+        self.statuses = {}  # stamp -> kind of the command-status message of that stamp ('control_law', 'safe', 'stale')
         self.diagnostics = []  # DiagnosticStatus messages received, in order
         topics.create_subscription(self.driver, topics.command_topic(self.sub), self._on_command)
+        topics.create_subscription(self.driver, topics.command_status_topic(self.sub), self._on_status)
         topics.create_subscription(self.driver, topics.DIAGNOSTICS, lambda m: self.diagnostics.extend(m.status))
         self.executor = SingleThreadedExecutor(context=ctx)
         self.executor.add_node(self.node)
@@ -71,7 +72,23 @@ class Rig:
 
         ns = ns_from_stamp(msg.header.stamp)
         self.commands[ns] = effort_command_from_msg(self.sub, msg)
-        self.frames[ns] = msg.header.frame_id
+        assert msg.header.frame_id == "", msg.header.frame_id  # a command names no frame
+
+    def _on_status(self, msg):
+        from biped_ros.conversions import command_kind_from_status
+
+        ns, kind = command_kind_from_status(msg)
+        self.statuses[ns] = kind
+
+    def kind(self, stamp_ns: int, wait: float = 0.3) -> str:
+        """The kind of the command stamped ``stamp_ns``: its status's (published just before it), else the
+        control law's. Waits up to ``wait`` s for a status still in flight."""
+        spin_until(self.executor, lambda: stamp_ns in self.statuses, wait)
+        return self.statuses.get(stamp_ns, "control_law")
+
+    def kinds(self) -> dict:
+        """``{stamp: kind}`` of every command received so far (see :meth:`kind`)."""
+        return {ns: self.statuses.get(ns, "control_law") for ns in self.commands}
 
     def messages(self, stance: Stance, q=None):
         """Sensor messages of one tick with a fixed, plausible state."""
@@ -239,7 +256,7 @@ def test_bad_sensor_messages_are_answered_with_the_safe_command(prosthesis_rig):
     bad[topics.IMU_LEFT_THIGH.name].orientation.w = 3.0
     np.testing.assert_array_equal(rig.tick(Stance.RIGHT, bad), safe)
     assert rig.node.shell.rejected == 3 and rig.node.shell.safe_ticks == 3
-    assert rig.tick(Stance.RIGHT) is not None and rig.frames[rig.tick_ns - 1_000_000] == ""  # still alive, control law again
+    assert rig.tick(Stance.RIGHT) is not None and rig.kind(rig.tick_ns - 1_000_000) == "control_law"  # still alive, control law again
 
 
 def _write_params(path, node, **params):
