@@ -294,7 +294,8 @@ def thigh_angle_jacobian(model: BipedModel, ws: Workspace, q: np.ndarray) -> np.
         R = pin.updateFramePlacement(pm, data, fid).rotation
         J = pin.computeFrameJacobian(pm, data, qp, fid, pin.ReferenceFrame.LOCAL)[3:, _NB:]
         ang = euler_zxy(R)
-        dang = np.column_stack([euler_zxy_rates(ang, J[:, j]) for j in range(NQ)])  # rows yaw, roll, pitch
+        # euler_zxy_rates of every column of J at once (one LU of E, nine right-hand sides): rows yaw, roll, pitch
+        dang = np.linalg.solve(_euler_rate_matrix(ang), J)
         out[2 * k] = dang[1]
         out[2 * k + 1] = dang[0]
     return out
