@@ -136,8 +136,26 @@ def error_jacobian_q(model, ws, gait, subsystem: Subsystem, stance, x: np.ndarra
     return np.vstack(rows)
 
 
-def orbit_decoupling(model, gait) -> OrbitDecoupling:
-    """Compute Gamma_i(theta) on the gait's theta nodes for both subsystems and stances."""
+def orbit_decoupling(model, gait, *, cache: bool = True) -> OrbitDecoupling:
+    """Gamma_i(theta) on the gait's theta nodes for both subsystems and stances.
+
+    ``cache``: look the splines up in (and store them to) the disk cache of
+    :mod:`biped_core.decoupling_cache`, keyed by the model, the gait and the code (``False``: compute).
+    """
+    from . import decoupling_cache
+
+    key = decoupling_cache.fingerprint(model, gait) if cache and decoupling_cache.cache_dir() is not None else None
+    if key is not None:
+        hit = decoupling_cache.load(key)
+        if hit is not None:
+            return OrbitDecoupling(*hit)
+    result = _compute_orbit_decoupling(model, gait)
+    if key is not None:
+        decoupling_cache.store(key, result.splines, result.shapes)
+    return result
+
+
+def _compute_orbit_decoupling(model, gait) -> OrbitDecoupling:
     from scipy.interpolate import make_interp_spline
 
     from .dynamics import reduced_dynamics
