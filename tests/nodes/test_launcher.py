@@ -215,21 +215,27 @@ def test_no_bag_records_nothing(ros_env, tmp_path):
     assert not Path(ros_env["BIPED_BAG_ROOT"]).exists()
 
 
-def test_realtime_mode_reports_command_ages(ros_env, tmp_path):
+@pytest.fixture(scope="module")
+def realtime_run(tmp_path_factory):
+    """One short realtime run paced at real time factor 0.5 (the tests below only read its summary)."""
     from biped_ros.summary import RunSummary
 
-    summary = tmp_path / "summary.json"
+    from tests.domains import fresh_domain
+
+    tmp = tmp_path_factory.mktemp("realtime")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    summary = tmp / "summary.json"
     run = subprocess.run(
-        [sys.executable, "-m", "biped_ros.run_walking", "--mode", "realtime", "--steps", "1", "--summary", str(summary),
-         "--log-dir", str(tmp_path), "--no-bag"],
-        env=ros_env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=REPO,
-    )
+        [sys.executable, "-m", "biped_ros.run_walking", "--mode", "realtime", "--real-time-factor", "0.5", "--steps", "1",
+         "--summary", str(summary), "--log-dir", str(tmp), "--no-bag"],
+        env=env, capture_output=True, text=True, timeout=120, cwd=REPO,
+    )  # fmt: skip
     assert run.returncode in (0, 1), (run.stdout, run.stderr)  # walked or fell: a late command may topple it
-    s = RunSummary.read(str(summary))
+    return run, RunSummary.read(str(summary))
+
+
+def test_realtime_mode_reports_command_ages(realtime_run):
+    run, s = realtime_run
     assert s.mode == "realtime" and s.ticks > 0
     for sub in ("human", "prosthesis"):
         ages = s.command_age_ms[sub]
@@ -239,19 +245,10 @@ def test_realtime_mode_reports_command_ages(ros_env, tmp_path):
     assert "command age: p50" in run.stdout
 
 
-def test_realtime_pacing_never_runs_ahead_of_the_real_time_factor(ros_env, tmp_path):
+def test_realtime_pacing_never_runs_ahead_of_the_real_time_factor(realtime_run):
     """At real time factor 0.5 tick k starts no earlier than k * 2 ms of wall time: the loop can fall
     behind (a slow machine) but never run ahead, so wall/sim >= 1 / 0.5 (up to the last tick's period)."""
-    from biped_ros.summary import RunSummary
-
-    summary = tmp_path / "summary.json"
-    run = subprocess.run(
-        [sys.executable, "-m", "biped_ros.run_walking", "--mode", "realtime", "--real-time-factor", "0.5", "--steps", "1",
-         "--summary", str(summary), "--log-dir", str(tmp_path), "--no-bag"],
-        env=ros_env, capture_output=True, text=True, timeout=120, cwd=REPO,
-    )  # fmt: skip
-    assert run.returncode in (0, 1), (run.stdout, run.stderr)
-    s = RunSummary.read(str(summary))
+    run, s = realtime_run
     assert s.real_time_factor == 0.5 and s.ticks > 100
     one_tick = s.control_period / 0.5 / s.sim_time  # the last tick's wall period, relative
     assert s.wall_per_sim >= 2.0 * (1 - one_tick)
