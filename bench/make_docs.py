@@ -57,6 +57,10 @@ SOURCES = {
     "gait_check": Source("docs/data/gait_check.json", "python bench/snapshot.py gait_check -- biped-gait check --json"),
     "poincare_check": Source("docs/data/poincare_check.json",
                              "python bench/snapshot.py poincare_check -- biped-poincare --check --json"),
+    "speed_ab": Source("docs/data/speed_ab.json",
+                       "python bench/speed_ab.py --before CHECKOUT_OF_c57d763 --rounds 3 --runs 2 --json docs/data/speed_ab.json"),
+    "speed_floor": Source("docs/data/speed_floor.json",
+                          "python bench/bench_floor.py --runs 2 --executor events single waitset --messages --pinned --json docs/data/speed_floor.json"),
 }
 
 _PLACEHOLDER = re.compile(r"\{\{\s*([^}]+?)\s*\}\}")
@@ -158,6 +162,18 @@ def _scan_summary(cache) -> str:
     return f"{len(rhos)} choices, rho(A(xi0)) from {rhos[0]:.3g} to {rhos[-1]:.3g}"
 
 
+def _speed_floor_table(cache) -> str:
+    doc = _load("speed_floor", cache)
+    if doc is None:
+        return None
+    out = ["| executor | published as | inputs | wall s per sim s (median) | runs |", "|---|---|---|---:|---|"]
+    for v in doc["variants"]:
+        runs = ", ".join(f"{x:.2f}" for x in v["wall_per_sim"])
+        out.append(f"| {v['executor']} | {'CDR bytes' if v['cdr_bytes'] else 'rclpy messages'} | {'pinned' if v['pinned'] else 'plain'} "
+                   f"| {v['median']:.2f} | {runs} |")
+    return "\n".join(out)
+
+
 TABLES = {
     "robustness_main_tuned": (_robustness_table("main", "tuned"), "robustness"),
     "robustness_main_initial": (_robustness_table("main", "initial"), "robustness"),
@@ -165,6 +181,7 @@ TABLES = {
     "tuning_history": (_tuning_history, "tuned"),
     "handover": (_handover_table, "handover"),
     "scan_summary": (_scan_summary, "handover"),
+    "speed_floor": (_speed_floor_table, "speed_floor"),
 }
 
 

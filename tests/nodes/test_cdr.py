@@ -137,6 +137,7 @@ def test_writers_give_the_messages_of_the_conversions():
     js = {sub.name: conv.local_joint_state_writer(sub) for sub in (HUMAN, PROSTHESIS)}
     ph, st, clock = conv.phase_writer(), conv.state_writer(), cdr.ClockWriter()
     imu = {cov: conv.imu_writer("left_thigh", cov) for cov in ((0.0, 0.0, 0.0), (1e-4, 2.5e-3, 0.01))}
+    cmd = {sub.name: conv.effort_command_writer(sub) for sub in (HUMAN, PROSTHESIS)}
     for _ in range(300):
         ns = r.randint(0, 2**31 * 10**9 - 1)
         for sub in (HUMAN, PROSTHESIS):
@@ -153,6 +154,6 @@ def test_writers_give_the_messages_of_the_conversions():
             assert _same_message(got, conv.imu_to_msg(reading, stamp_ns=ns, frame_id="left_thigh", covariance=cov))
         assert deserialize_message(clock.to_bytes(ns), Clock) == clock_msg(ns)
         for sub in (HUMAN, PROSTHESIS):
-            u, kind = [_float(r) for _ in range(sub.nu)], r.choice(("", "safe", "stale"))
-            got = deserialize_message(conv.effort_command_to_cdr(conv.effort_command_writer(sub, kind), u, stamp_ns=ns), JointState)
-            assert _same_message(got, conv.effort_command_to_msg(sub, u, stamp_ns=ns, frame_id=kind))
+            u = [_float(r) for _ in range(sub.nu)]
+            got = deserialize_message(conv.effort_command_to_cdr(cmd[sub.name], u, stamp_ns=ns), JointState)
+            assert _same_message(got, conv.effort_command_to_msg(sub, u, stamp_ns=ns))
