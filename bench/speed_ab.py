@@ -10,7 +10,8 @@ Usage: ``python bench/speed_ab.py --before CHECKOUT [--after CHECKOUT] [--rounds
 (``CHECKOUT``: a clone at the commit to compare, e.g. ``git clone --shared . /tmp/before && git -C
 /tmp/before checkout COMMIT``; its ``bench/bench_lockstep.py`` and ``bench/bench_tick.py`` must write
 ``--json`` and ``--pinned-floor``: copy this checkout's into it when the commit predates them). ``--collect DIR`` builds the
-JSON from the files an earlier run left in DIR instead of running.
+JSON from the files an earlier run left in DIR instead of running; ``--tick-only`` reruns only the
+``bench_tick`` rounds.
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=2, help="lockstep runs per side and round")
     ap.add_argument("--workdir", default="/tmp/speed_ab", help="where the per-run JSON files go")
     ap.add_argument("--collect", metavar="DIR", help="only build the JSON from the files in DIR")
+    ap.add_argument("--tick-only", action="store_true", help="rerun only the bench_tick rounds (the lockstep files in --workdir stay)")
     ap.add_argument("--json", required=True, metavar="FILE")
     args = ap.parse_args()
     if args.collect:
@@ -85,11 +87,13 @@ def main() -> None:
             ap.error("--before CHECKOUT is needed (or --collect DIR)")
         workdir = args.workdir
         os.makedirs(workdir, exist_ok=True)
-        for r in range(1, args.rounds + 1):
+        for r in range(1, 0 if args.tick_only else args.rounds + 1):
             for side, tree in (("before", args.before), ("after", args.after)):
                 print(f"== round {r}, {side}: load average {os.getloadavg()}", flush=True)
                 _run(tree, "bench_lockstep.py", ["--runs", str(args.runs), "--lockstep-only", "--pinned-floor"],
                      os.path.join(workdir, f"lockstep_{side}_{r}.json"))
+        for old in glob.glob(os.path.join(workdir, "tick_*.json")) if args.tick_only else []:
+            os.remove(old)
         for r in range(1, args.rounds + 1):
             for side, tree in (("before", args.before), ("after", args.after)):
                 _run(tree, "bench_tick.py", ["--clock", "cpu"], os.path.join(workdir, f"tick_{side}_{r}.json"))
