@@ -10,7 +10,7 @@ message built and read back as the nodes do it, so each line is the work one nod
 
 The messages are what the nodes publish at this commit: the CDR bytes of :mod:`biped_bag.cdr` writers,
 or (before the writers) rclpy messages refilled in place, whose serialization happens at publish and is
-not timed here (on this machine ``publish(msg)`` of a JointState costs ~9 us more CPU than ``publish(bytes)``).
+not timed here (it costs more CPU than ``publish(bytes)``).
 
 Publishing, taking and the wake-ups of the three processes are not in here (``bench/bench_floor.py``
 measures those: the empty round trip), nor the cache misses of three processes sharing two cores (in
