@@ -114,7 +114,9 @@ def test_lockstep_walk_with_a_rogue_equals_the_offline_loop_and_reports_it(tmp_p
 
 
 def test_realtime_walk_with_a_rogue_completes_and_reports_it(tmp_path):
-    summary, stats, statuses, log = _walk_with_a_rogue(tmp_path, "realtime", ("-p", "real_time_factor:=0.5"))
+    # paced at 0.1 (10 ms of wall time per tick): at 0.5 a loaded machine (two test workers, each with a
+    # graph) let commands age to 100 ms and the walk fell, which is lateness, not the rogue
+    summary, stats, statuses, log = _walk_with_a_rogue(tmp_path, "realtime", ("-p", "real_time_factor:=0.1"))
     assert summary.status == "completed" and summary.steps_walked == STEPS, log
     _assert_reported(summary, stats, statuses)
 

@@ -85,11 +85,17 @@ def lockstep_run(tmp_path_factory):
     deadline = time.monotonic() + 90
     while sim.returncode is None and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.01)
-    t_end = time.monotonic() + 0.5  # drain what is still in flight
-    while time.monotonic() < t_end:
-        executor.spin_once(timeout_sec=0.01)
     sim_log = (tmp / "sim.log").read_text()
     assert sim.returncode == 0, f"simulator exited with {sim.returncode}:\n{sim_log}"
+    # drain what is still in the probe's reader history: every tick's /biped/state (ticks + 1 samples,
+    # the last one unanswered), then 0.2 s more for anything else; a loaded machine can take seconds
+    ticks = RunSummary.read(str(summary_file)).ticks
+    t_end = time.monotonic() + 20.0
+    while len(samples) < ticks + 1 and time.monotonic() < t_end:
+        executor.spin_once(timeout_sec=0.01)
+    t_end = time.monotonic() + 0.2
+    while time.monotonic() < t_end:
+        executor.spin_once(timeout_sec=0.01)
     yield {"samples": samples, "summary": RunSummary.read(str(summary_file)), "probe": probe, "executor": executor, "sim_log": sim_log}
     group.stop_all()
     probe.destroy_node()
