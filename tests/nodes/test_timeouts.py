@@ -58,11 +58,19 @@ def test_lockstep_timeout_names_the_controller_that_stops_answering(processes, r
     assert "rejected a /prosthesis/effort_command message (1 so far): prosthesis effort command effort has non-finite entries at indices [1]" in log
 
 
-def test_startup_timeout_names_the_missing_controller(processes):
+def test_startup_timeout_names_the_missing_controller(processes, ros_context):
     """... and a missing ``wait_for_subscribers`` subscription (the tuner's, for ``--tune-after``)."""
+    import rclpy
+
     from biped_ros.topics import HUMAN_NODE, PROSTHESIS_NODE, SIM_NODE, TUNER_NODE
 
     processes.start_node(HUMAN_NODE)
+    # the human controller is up before the simulator's 4 s start (on a loaded machine it can take longer)
+    probe = rclpy.create_node("timeout_probe", context=ros_context)
+    deadline = time.monotonic() + 60
+    while HUMAN_NODE not in probe.get_node_names() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    probe.destroy_node()
     sim = processes.start_node(SIM_NODE, "-p", "startup_timeout:=4.0", "-p", f"wait_for_subscribers:=['{TUNER_NODE}:/gait/phase']")
     assert wait_for_exit(sim, 60) == EXIT_TIMEOUT
     log = processes.log(SIM_NODE)
