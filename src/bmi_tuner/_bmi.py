@@ -45,6 +45,12 @@ _PHASE1_ETA_WEIGHT_MIN = 1e-6
 #: Jacobian is close to I (an Euler map I + h M) mu itself is O(h) and an absolute threshold would
 #: call every round slow.
 _PHASE1_SLOW_ROUNDS = 3
+#: A BMI is at the conditioning bound after this many consecutive rejected rounds whose candidates
+#: violated cond(W) <= kappa even after :func:`cap_condition` (measured on the degree-3 biped, n = 17,
+#: p = 312: 18 of the first BMI's 30 SDPs were such rounds, every one rejected, while the phase-1
+#: continuation on the eta weight went on); phase 1 then skips the rest of the continuation and phase 2
+#: stops with status ``"kappa_bound"``.
+_KAPPA_ROUNDS = 2
 _PHASE1_MIN_GAIN = 1e-3
 _PHASE1_MIN_GAIN_FLOOR = 1e-9
 
@@ -67,6 +73,21 @@ def normalize(Ws):
     if lo <= 0 or not all(np.all(np.isfinite(e)) for e in evs):
         return None, math.inf
     return tuple(W / lo for W in Ws), hi / lo
+
+
+def cap_condition(Ws, kappa):
+    """Raise the eigenvalues of the W_j below ``lambda_max / kappa`` (lambda_max over all factors) to it.
+
+    The SDP does not carry the bound ``cond(W) <= kappa`` (it is checked on each candidate, see
+    :mod:`bmi_tuner._sdp`), so near the bound its candidates overshoot it. This is a repair, not a
+    projection: the returned tuple (normalized as by :func:`normalize`) has joint condition number
+    <= kappa and the same eigenvectors, and its exact mu is recomputed by the caller like any candidate's.
+    """
+    decs = [np.linalg.eigh(0.5 * (W + W.T)) for W in Ws]
+    hi = max(w[-1] for w, _ in decs)
+    floor = hi / kappa * (1.0 + 1e-9)  # the relative margin keeps the rounded condition number <= kappa
+    out = tuple((V * np.maximum(w, floor)) @ V.T for w, V in decs)
+    return normalize(out)
 
 
 def _blend(W0, W1, t):
@@ -104,6 +125,7 @@ class _State:
     r_W: float = _R_W_START
     eta_weight: float = _PHASE1_ETA_WEIGHT  # phase-1 weight of eta (continuation)
     slow: int = 0  # consecutive phase-1 rounds that raised mu by less than the minimal gain
+    capped: int = 0  # consecutive rejected rounds whose full step violated cond(W) <= kappa
 
 
 @dataclass
@@ -140,6 +162,7 @@ class BMISolver:
         self.sdp = LinearizedSDP(n, p, opts["eps"], opts["m"])
         self.sdp.setup_seconds = time.perf_counter() - t0
         self.compiled = False
+        self._over_kappa = False
 
     # -- convex solves ---------------------------------------------------------------------------
     def _solve_sdp(self, out: BMIOutcome) -> SDPSolution:
@@ -153,7 +176,7 @@ class BMISolver:
         out.sdp_seconds += fb.seconds
         if fb.usable:
             return SDPSolution(fb.W, fb.dxi, fb.mu, fb.objective, fb.status, fb.solver, fb.seconds,
-                               note=f"{fb.solver} fallback after {sol.solver}: {sol.status}")
+                               note=f"{fb.solver} fallback after {sol.solver}: {sol.status}", iterations=fb.iterations)
         return SDPSolution(None, None, math.nan, math.nan, f"{sol.solver}: {sol.status}; {fb.solver}: {fb.status}", fb.solver, sol.seconds + fb.seconds)
 
     # -- exact evaluation ------------------------------------------------------------------------
@@ -174,8 +197,13 @@ class BMISolver:
         if float(np.linalg.norm(d_t)) > self._max_step:
             return None  # outside the outer radius (where the true Jacobian disagreed with the linearization)
         W_t, cond = normalize(_blend(s.W, sol.W, t))
-        if W_t is None or cond > self.o["kappa"]:
+        if W_t is None:
             return None
+        if cond > self.o["kappa"]:
+            self._over_kappa = True
+            W_t, cond = cap_condition(W_t, self.o["kappa"])
+            if W_t is None or cond > self.o["kappa"]:  # pragma: no cover - guarded by the margin of cap_condition
+                return None
         mu_t = self._exact_mu(d_t, W_t)
         return _Trial(t, d_t, W_t, mu_t, self._merit(s, mu_t, d_t))
 
@@ -208,6 +236,7 @@ class BMISolver:
         # phase 1 may trade mu for a shorter step, but never gives up a certificate (mu > 0) it has
         floor_ok = (0.0 if s.mu > 0 else -math.inf) if s.phase == 1 else s.floor
         acc = None
+        self._over_kappa = False
         for t in _LINE_SEARCH:
             tr = self._evaluate(s, sol, t)
             if tr is not None and tr.mu >= floor_ok and tr.f < s.f:
@@ -247,8 +276,12 @@ class BMISolver:
             s.phase, s.floor = 2, mu_min
             s.f = self._merit(s, s.mu, s.d)
             return None
-        if s.slow >= _PHASE1_SLOW_ROUNDS or tiny_pred or s.r_xi < _R_COLLAPSED:
+        if s.slow >= _PHASE1_SLOW_ROUNDS or tiny_pred or s.r_xi < _R_COLLAPSED or s.capped >= _KAPPA_ROUNDS:
             s.slow = 0
+            if s.capped >= _KAPPA_ROUNDS:
+                # the conditioning bound, not the eta weight, blocks the steps: the continuation cannot help
+                s.eta_weight = _PHASE1_ETA_WEIGHT_MIN
+                s.capped = 0
             if s.eta_weight > _PHASE1_ETA_WEIGHT_MIN:
                 s.eta_weight *= 0.1
                 s.r_xi, s.r_W = max(s.r_xi, self._r0), max(s.r_W, _R_W_START)
@@ -261,24 +294,31 @@ class BMISolver:
         return None
 
     def _budget_status(self, out, bmi_deadline, total_deadline) -> str | None:
+        """Why the BMI must stop now, or None. ``bmi_deadline`` applies only once an SDP has been solved:
+        a BMI that stopped on its own budget before its first solve would carry no information (and the
+        caller must not read its mu <= 0 as infeasibility); the call's ``total_deadline`` always applies."""
         if out.inner >= self.o["max_inner"]:
             return st.MAX_INNER
         now = time.perf_counter()
         if total_deadline is not None and now > total_deadline:
             return st.TIME_LIMIT
-        if bmi_deadline is not None and now > bmi_deadline:
+        if bmi_deadline is not None and now > bmi_deadline and out.inner >= 1:
             return st.BMI_TIME_LIMIT
         return None
 
     # -- the phase machine -----------------------------------------------------------------------
-    def solve(self, F, S, W_prev, bmi_deadline, total_deadline, *, d0=None, r0=1.0, max_step=math.inf) -> BMIOutcome:
+    def solve(self, F, S, W_prev, bmi_time_limit, total_deadline, *, d0=None, r0=1.0, max_step=math.inf) -> BMIOutcome:
         """One BMI at the factors F (list of m (n, n)) with sensitivities S (list of m (p, n, n)).
 
         W (and every candidate) is a tuple of m Lyapunov matrices (m = 1: one). ``d0`` is the start
         step (phase 0's, default 0), ``r0`` the initial trust radius of dxi (xi units) and
         ``max_step`` a bound on ``||dxi||`` (the outer radius; candidates beyond it are rejected).
+        ``bmi_time_limit`` (s or None) is the budget of this BMI's rounds, counted from now; the one-off
+        setup of the SDP for a solver (``LinearizedSDP.compile``) extends it by its own duration.
+        ``total_deadline`` (a ``time.perf_counter`` instant or None) is the call's.
         """
         o = self.o
+        bmi_deadline = None if bmi_time_limit is None else time.perf_counter() + bmi_time_limit
         self._F, self._S, self._r0, self._max_step = F, S, r0, max_step
         self.sdp.set_outer(F, S)
         s = self._start(np.zeros(self.p) if d0 is None else np.asarray(d0, dtype=float), W_prev, r0)
@@ -294,8 +334,11 @@ class BMISolver:
             mu_lb = (s.mu - 10.0) if s.phase == 1 else min(_FLOOR_SDP * s.floor, s.mu)
             self.sdp.set_point(s.d, s.W, s.mu, r_dxi=s.r_xi, r_W=s.r_W, w_mu=wm, w_eta=we, mu_lb=mu_lb)
             if not self.compiled:
+                before = self.sdp.setup_seconds
                 self.sdp.compile(o["solver"])
                 self.compiled = True
+                if bmi_deadline is not None:
+                    bmi_deadline += self.sdp.setup_seconds - before
             sol = self._solve_sdp(out)
             last_status = sol.status if not sol.note else f"{sol.status} ({sol.note})"
             if sol.note:
@@ -318,6 +361,7 @@ class BMISolver:
                 small = decrease <= o["inner_ftol"] * max(1.0, abs(s.f))
             else:
                 _update_trust_region(s, None, 0.0, 0.0)
+            s.capped = s.capped + 1 if acc is None and self._over_kappa else 0
             # A negative prediction is solver inaccuracy (the current point is feasible for the SDP),
             # not convergence.
             tiny_pred = 0.0 <= pred <= 1e-2 * o["inner_ftol"] * max(1.0, abs(s.f))
@@ -325,7 +369,7 @@ class BMISolver:
                 min_gain = _PHASE1_MIN_GAIN * max(min(1.0, abs(mu_before)), _PHASE1_MIN_GAIN_FLOOR)
                 s.slow = s.slow + 1 if s.mu - mu_before < min_gain else 0
             if o["verbose"] >= 2:
-                print(f"    [inner {out.inner}] phase {s.phase}: {sol.solver} {sol.status} {sol.seconds:.3f} s, "
+                print(f"    [inner {out.inner}] phase {s.phase}: {sol.solver} {sol.status} {sol.seconds:.3f} s ({sol.iterations} it), "
                       f"{'accepted t=' + format(acc.t, 'g') if acc is not None else 'rejected'}, mu {s.mu:.5g}, objective {s.f:.6g}, "
                       f"predicted decrease {pred:.3g}, radii ({s.r_xi:.3g}, {s.r_W:.3g})", flush=True)
             if s.phase == 1:
@@ -338,6 +382,9 @@ class BMISolver:
                 break
             elif s.r_xi < _R_COLLAPSED:
                 out.status = st.BMI_STALLED
+                break
+            elif s.capped >= _KAPPA_ROUNDS:
+                out.status = st.KAPPA_BOUND
                 break
         out.dxi, out.W, out.mu = s.d, s.W, s.mu
         out.solver_status = last_status

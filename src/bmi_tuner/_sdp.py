@@ -69,6 +69,8 @@ class SDPSolution:
         Wall time of ``problem.solve`` (parameter update + solver).
     note : str
         E.g. ``"CLARABEL fallback after SCS: <status>"`` when this answer came from the fallback.
+    iterations : int
+        The solver's iterations (SCS: ADMM, Clarabel: interior point; 0 if unknown).
     """
 
     W: np.ndarray | None
@@ -79,6 +81,7 @@ class SDPSolution:
     solver: str
     seconds: float
     note: str = ""
+    iterations: int = 0
 
     @property
     def usable(self) -> bool:
@@ -92,7 +95,7 @@ def sym_sqrt(W: np.ndarray):
     return (V * s) @ V.T, (V / s) @ V.T
 
 
-class LinearizedSDP:
+class CvxpyLinearizedSDP:
     """Linearization of the BMI (12)-(15) around (dxi0, W0, mu0) with a trust region.
 
     Built once for given (n, p, eps, m); :meth:`set_outer` stores the factors of A(xi_l) and their
@@ -229,3 +232,313 @@ class LinearizedSDP:
                 Ws.append(0.5 * (Wj + Wj.T))
             return SDPSolution(tuple(Ws), np.array(d.value, dtype=float), float(mu.value), float(self.problem.value), status, solver, seconds)
         return SDPSolution(None, None, float("nan"), float("nan"), status, solver, seconds)
+
+
+# ------------------------------------------------------------------------------------------------------
+# The same subproblem assembled directly in the solvers' standard conic form (no cvxpy canonicalization)
+# ------------------------------------------------------------------------------------------------------
+
+#: SCS's ``status_val`` -> cvxpy's status string (the same map cvxpy applies, so both formulations report
+#: alike). 0 ("unfinished") and the failures are solver errors.
+_SCS_STATUS = {1: cp.OPTIMAL, 2: cp.OPTIMAL_INACCURATE, -1: cp.UNBOUNDED, -6: cp.UNBOUNDED_INACCURATE,
+               -2: cp.INFEASIBLE, -7: cp.INFEASIBLE_INACCURATE}
+#: Clarabel's ``str(solution.status)`` -> cvxpy's status string (cvxpy's own map).
+_CLARABEL_STATUS = {"Solved": cp.OPTIMAL, "AlmostSolved": cp.OPTIMAL_INACCURATE, "PrimalInfeasible": cp.INFEASIBLE,
+                    "AlmostPrimalInfeasible": cp.INFEASIBLE_INACCURATE, "DualInfeasible": cp.UNBOUNDED,
+                    "AlmostDualInfeasible": cp.UNBOUNDED_INACCURATE, "MaxIterations": cp.USER_LIMIT,
+                    "MaxTime": cp.USER_LIMIT}
+_SQRT2 = float(np.sqrt(2.0))
+#: Solve for the step in trust-region units: ``dxi = dxi0 + r_dxi u_d``, ``D_j = r_W u_D`` (a change of
+#: variables; the solution maps back exactly).
+SCALED = True
+
+
+def svec_positions(N: int, triangle: str) -> np.ndarray:
+    """Position of entry (r, c) of a symmetric N x N matrix in a solver's scaled triangle vector.
+
+    Both SCS and Clarabel store a PSD cone of order N as the N(N+1)/2 entries of one triangle, column
+    by column, the off-diagonal ones multiplied by sqrt(2) (so that the vector inner product is the
+    trace inner product): SCS the lower triangle (``triangle="lower"``), Clarabel the upper one
+    (``"upper"``). Returns the symmetric (N, N) int array ``pos`` with ``svec[pos[r, c]]`` the entry of
+    the pair {r, c}.
+    """
+    if triangle == "lower":
+        rows, cols = np.triu_indices(N)  # (r <= c) row by row = the lower triangle (c, r) column by column
+        rows, cols = cols, rows
+    elif triangle == "upper":
+        rows, cols = np.tril_indices(N)  # (r >= c) row by row = the upper triangle (c, r) column by column
+        rows, cols = cols, rows
+    else:  # pragma: no cover - internal
+        raise ValueError(f"triangle must be 'lower' or 'upper', got {triangle!r}")
+    pos = np.empty((N, N), dtype=np.int64)
+    k = np.arange(rows.size)
+    pos[rows, cols] = k
+    pos[cols, rows] = k
+    return pos
+
+
+class _Layout:
+    """Rows and columns of the conic form ``min q.x s.t. A x + s = b, s in K`` of the linearized SDP.
+
+    Unknowns x = (D_1, ..., D_m, dxi, mu, eta): D_j by its upper triangle (``np.triu_indices(n)``
+    order, unscaled entries), then the p entries of dxi, mu and eta. Rows, in the cone order both
+    solvers accept: one nonnegative row (``mu >= mu_lb``), the second-order cone
+    ``||((eta - 1)/2, dxi)|| <= (eta + 1)/2`` (that is ``||dxi||^2 <= eta``), the trust region
+    ``||(inv_rd (dxi - dxi0), inv_rD vec D_1, ...)|| <= 1`` (vec in the trace-norm scaling: the Frobenius
+    norm of the symmetric D_j), and m PSD cones of order 2n, ``svec(LMI_j - eps I)``.
+
+    The sparsity pattern depends only on (n, p, m) and the solver's triangle; :meth:`values` fills
+    the entries of A for a linearization point, in the order of the stored (sorted) pattern.
+    """
+
+    def __init__(self, n: int, p: int, m: int, triangle: str):
+        self.n, self.p, self.m, self.triangle = n, p, m, triangle
+        nt = n * (n + 1) // 2
+        self.nt = nt
+        self.ti, self.tk = np.triu_indices(n)
+        self.off = self.ti != self.tk
+        self.scale = np.where(self.off, _SQRT2, 1.0)  # trace-norm scaling of the entries of D
+        self.oD = [j * nt for j in range(m)]
+        self.od = m * nt
+        self.omu = self.od + p
+        self.oeta = self.omu + 1
+        self.nx = self.oeta + 1
+        self.r_soc1 = 1
+        self.r_soc2 = self.r_soc1 + p + 2
+        self.ns = (2 * n) * (2 * n + 1) // 2
+        self.r_psd = [self.r_soc2 + 1 + p + m * nt + j * self.ns for j in range(m)]
+        self.nrows = self.r_psd[-1] + self.ns
+        self.pos = svec_positions(2 * n, triangle)
+        pos = self.pos
+        ar_n, ar_p = np.arange(n), np.arange(p)
+        rows, cols = [], []
+
+        def add(r, c):
+            r, c = np.broadcast_arrays(np.asarray(r, dtype=np.int64), np.asarray(c, dtype=np.int64))
+            rows.append(r.ravel())
+            cols.append(c.ravel())
+
+        add(0, self.omu)                                            # mu >= mu_lb
+        add([self.r_soc1, self.r_soc1 + 1], self.oeta)              # (eta +- 1) / 2
+        add(self.r_soc1 + 2 + ar_p, self.od + ar_p)                 # dxi
+        add(self.r_soc2 + 1 + ar_p, self.od + ar_p)                 # inv_rd dxi
+        for j in range(m):
+            add(self.r_soc2 + 1 + p + j * nt + np.arange(nt), self.oD[j] + np.arange(nt))  # inv_rD D_j
+        # Per factor j: the entries of the PSD cone (positions of the lower triangle of the 2n x 2n LMI).
+        self._seg = []
+        for j in range(m):
+            R, jn = self.r_psd[j], (j + 1) % m
+            start = sum(r.size for r in rows)
+            add(R + pos[self.tk, self.ti], self.oD[jn] + np.arange(nt))           # I + D_{j+1} (upper left)
+            add(R + pos[n + self.tk, n + self.ti], self.oD[j] + np.arange(nt))    # (1 - mu0) D_j (lower right)
+            add(R + pos[n + ar_n, n + ar_n], self.omu)                            # -mu I (lower right)
+            # Y0 D_j in L12 = Y0 + Y0 D_j + E (dxi - dxi0); the lower-left block holds L12^T, entry (n + a, b)
+            # = L12[b, a]. D_j's entry (i, k) adds Y0[b, i] at a = k and (i != k) Y0[b, k] at a = i.
+            add(R + pos[n + self.tk[:, None], ar_n[None, :]], (self.oD[j] + np.arange(nt))[:, None])
+            offk = np.flatnonzero(self.off)
+            add(R + pos[n + self.ti[offk][:, None], ar_n[None, :]], (self.oD[j] + offk)[:, None])
+            # E: column k of dxi adds E_k[b, a] at (n + a, b); ordered (k, a, b)
+            add(R + pos[n + ar_n[None, :, None], ar_n[None, None, :]], (self.od + ar_p)[:, None, None])
+            self._seg.append(start)
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self.nnz = rows.size
+        order = np.lexsort((rows, cols))
+        rs, cs = rows[order], cols[order]
+        dup = (np.diff(rs) == 0) & (np.diff(cs) == 0)
+        if dup.any():  # pragma: no cover - a construction bug
+            raise RuntimeError("internal error: the conic form of the linearized SDP has duplicate entries")
+        self.order = order
+        self.indices = rs.astype(np.int32)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(cs, minlength=self.nx))]).astype(np.int32)
+        self.col_of_entry = cs
+        self._offk = np.flatnonzero(self.off)
+
+    def values(self, Y0s, Es, one_minus_mu0, inv_rd, inv_rD) -> np.ndarray:
+        """Entries of A (in the stored CSC order) for the normalized factors Y0_j (each (n, n)) and
+        sensitivity blocks E_j (each (p, n, n), ``E_j[k] = W0_{j+1}^{-1/2} dA_j/dxi_k W0_j^{1/2}``)."""
+        n, p, m = self.n, self.p, self.m
+        parts = [np.array([-1.0, -0.5, -0.5]), np.full(p, -1.0), np.full(p, -inv_rd)]
+        parts += [-inv_rD * self.scale] * m
+        for j in range(m):
+            Y0, E = Y0s[j], Es[j]
+            parts.append(-self.scale)                                  # +D_{j+1}, scaled, moved to the left side
+            parts.append(-one_minus_mu0 * self.scale)
+            parts.append(np.ones(n))                                   # -(-mu)
+            parts.append((-_SQRT2 * Y0.T[self.ti]).ravel())
+            parts.append((-_SQRT2 * Y0.T[self.tk[self._offk]]).ravel())
+            parts.append((-_SQRT2 * E.transpose(0, 2, 1)).ravel())
+        vals = np.concatenate(parts)
+        return vals[self.order]
+
+    def matrix(self, vals):
+        import scipy.sparse as sp
+
+        return sp.csc_matrix((vals, self.indices, self.indptr), shape=(self.nrows, self.nx))
+
+    def rhs(self, L12c, eps, mu_lb, inv_rd_d0) -> np.ndarray:
+        """b for the constant parts ``L12c_j = Y0_j - mat(E_j dxi0)`` of the off-diagonal blocks."""
+        n, p = self.n, self.p
+        b = np.zeros(self.nrows)
+        b[0] = -mu_lb
+        b[self.r_soc1], b[self.r_soc1 + 1] = 0.5, -0.5
+        b[self.r_soc2] = 1.0
+        b[self.r_soc2 + 1:self.r_soc2 + 1 + p] = -inv_rd_d0
+        diag = self.pos[np.arange(2 * n), np.arange(2 * n)]
+        ll = self.pos[n + np.arange(n)[:, None], np.arange(n)[None, :]]  # (a, b) -> entry (n + a, b)
+        for j, L in enumerate(L12c):
+            R = self.r_psd[j]
+            b[R + diag] = 1.0 - eps
+            b[R + ll] = _SQRT2 * L.T
+        return b
+
+    def unpack(self, x):
+        """(D_1, ..., D_m) symmetric (n, n), dxi (p,), mu, eta from the solver's x."""
+        n = self.n
+        Ds = []
+        for j in range(self.m):
+            D = np.zeros((n, n))
+            v = x[self.oD[j]:self.oD[j] + self.nt]
+            D[self.ti, self.tk] = v
+            D[self.tk, self.ti] = v
+            Ds.append(D)
+        return Ds, np.array(x[self.od:self.omu], dtype=float), float(x[self.omu]), float(x[self.oeta])
+
+
+class LinearizedSDP:
+    """The linearized BMI of :class:`CvxpyLinearizedSDP`, assembled directly in SCS's / Clarabel's conic form.
+
+    Same mathematics, same interface (:meth:`set_outer`, :meth:`set_point`, :meth:`solve`) and same
+    statuses as the cvxpy formulation, which stays the reference (``tests/bmi_tuner/test_sdp_direct.py``
+    solves random instances both ways). cvxpy's DPP canonicalization of that formulation builds a
+    parameter-to-data tensor with one slice per entry of the (n^2, p) parameter E; its one-off cost grew
+    to minutes at the follow-ups' sizes (n = 28..36, p = 275..325). Here the sparsity pattern of A is
+    computed once per (n, p, m) and solver triangle (index arithmetic, milliseconds), and each solve only
+    writes the entries of A, b and q: O(p n^2 + n^3) numbers, from which the solver is set up afresh
+    (A changes with W0 every round, and SCS's workspace can only update b and c).
+
+    Parameters
+    ----------
+    n, p, eps, m : see :class:`CvxpyLinearizedSDP`.
+    """
+
+    def __init__(self, n: int, p: int, eps: float, m: int = 1):
+        t0 = time.perf_counter()
+        self.n, self.p, self.m, self.eps = n, p, m, eps
+        self._layouts = {}
+        self._layout("lower")  # SCS's, the default solver's (Clarabel's is built when first used)
+        self._W0h = None
+        self._warm = None
+        self.setup_seconds = time.perf_counter() - t0
+
+    def _layout(self, triangle):
+        if triangle not in self._layouts:
+            t0 = time.perf_counter()
+            self._layouts[triangle] = _Layout(self.n, self.p, self.m, triangle)
+            if hasattr(self, "setup_seconds"):
+                self.setup_seconds += time.perf_counter() - t0
+        return self._layouts[triangle]
+
+    def compile(self, solver: str) -> float:
+        """Build the pattern for ``solver`` if not yet built (milliseconds); returns the setup seconds so far."""
+        self._layout("upper" if solver == cp.CLARABEL else "lower")
+        return self.setup_seconds
+
+    def set_outer(self, factors, sens) -> None:
+        """Store the m factors A_j(xi_l) (each (n, n)) and their sensitivities (each (p, n, n))."""
+        self._F = [np.asarray(F, dtype=float) for F in factors]
+        self._S = [np.asarray(S, dtype=float) for S in sens]
+
+    def set_point(self, dxi0, W0, mu0, *, r_dxi, r_W, w_mu, w_eta, mu_lb) -> None:
+        """As :meth:`CvxpyLinearizedSDP.set_point`."""
+        m = self.m
+        dxi0 = np.asarray(dxi0, dtype=float)
+        roots = [sym_sqrt(Wj) for Wj in W0]
+        self._W0h = [h for h, _ in roots]
+        Y0s, Es, L12c = [], [], []
+        for j in range(m):
+            Wh_j, Wih_next = roots[j][0], roots[(j + 1) % m][1]
+            Ahat0 = self._F[j] + np.tensordot(dxi0, self._S[j], axes=1)
+            Y0 = Wih_next @ Ahat0 @ Wh_j
+            E = np.matmul(np.matmul(Wih_next, self._S[j]), Wh_j)  # (p, n, n)
+            Y0s.append(Y0)
+            Es.append(E)
+            L12c.append(Y0 - np.tensordot(dxi0, E, axes=1))
+        self._point = dict(Y0s=Y0s, Es=Es, L12c=L12c, dxi0=dxi0, one_minus_mu0=1.0 - mu0, inv_rd=1.0 / r_dxi, inv_rD=1.0 / r_W,
+                           inv_rd_d0=dxi0 / r_dxi, w_mu=w_mu, w_eta=w_eta, mu_lb=mu_lb)
+
+    def data(self, solver: str):
+        """``(A, b, q, layout, x0, c)`` of the current point for ``solver`` (scipy CSC A), in the unknowns
+        ``u`` of ``x = x0 + c * u`` (see :data:`SCALED`; x0 = 0 and c = 1 without it)."""
+        lay = self._layout("upper" if solver == cp.CLARABEL else "lower")
+        pt = self._point
+        vals = lay.values(pt["Y0s"], pt["Es"], pt["one_minus_mu0"], pt["inv_rd"], pt["inv_rD"])
+        b = lay.rhs(pt["L12c"], self.eps, pt["mu_lb"], pt["inv_rd_d0"])
+        q = np.zeros(lay.nx)
+        q[lay.omu], q[lay.oeta] = -pt["w_mu"], pt["w_eta"]
+        x0, c = np.zeros(lay.nx), np.ones(lay.nx)
+        if SCALED:
+            x0[lay.od:lay.omu] = pt["dxi0"]
+            c[:lay.od] = 1.0 / pt["inv_rD"]
+            c[lay.od:lay.omu] = 1.0 / pt["inv_rd"]
+            A0 = lay.matrix(vals)
+            b = b - A0 @ x0
+            vals = vals * c[lay.col_of_entry]
+            q = q * c
+        return lay.matrix(vals), b, q, lay, x0, c
+
+    def solve(self, solver: str, warm_start: bool = True) -> SDPSolution:
+        """Solve with ``solver`` (``"SCS"`` or ``"CLARABEL"``); never raises on solver failure.
+
+        ``warm_start``: SCS starts from the previous optimal primal-dual point (as cvxpy does: kept only
+        after an ``"optimal"`` solve); Clarabel (interior point) has no warm start.
+        """
+        t0 = time.perf_counter()
+        x, iters = None, 0
+        try:
+            A, b, q, lay, x0, c = self.data(solver)
+            if solver == cp.CLARABEL:
+                status, u, iters = self._clarabel(A, b, q, lay)
+            else:
+                status, u, iters = self._scs(A, b, q, lay, warm_start)
+            x = None if u is None else x0 + c * u
+            q = q / c
+        except Exception as exc:  # the solvers raise plain exceptions (e.g. a failed factorization)
+            status = f"error: {type(exc).__name__}: {exc}"
+        seconds = time.perf_counter() - t0
+        if status in USABLE_STATUSES and x is not None and np.all(np.isfinite(x)):
+            Ds, d, mu, _eta = lay.unpack(x)
+            Ws = []
+            for Dv, Wh in zip(Ds, self._W0h):
+                Wj = Wh @ (np.eye(self.n) + Dv) @ Wh
+                Ws.append(0.5 * (Wj + Wj.T))
+            return SDPSolution(tuple(Ws), d, mu, float(q @ x), status, solver, seconds, iterations=iters)
+        return SDPSolution(None, None, float("nan"), float("nan"), status, solver, seconds, iterations=iters)
+
+    def _scs(self, A, b, q, lay, warm_start):
+        import scs
+
+        cone = {"l": 1, "q": [lay.p + 2, 1 + lay.p + lay.m * lay.nt], "s": [2 * lay.n] * lay.m}
+        solver = scs.SCS({"A": A, "b": b, "c": q}, cone, verbose=False, **SCS_OPTIONS)
+        if warm_start and self._warm is not None:
+            res = solver.solve(warm_start=True, **self._warm)
+        else:
+            res = solver.solve(warm_start=False)
+        status = _SCS_STATUS.get(res["info"]["status_val"], cp.SOLVER_ERROR)
+        if status == cp.OPTIMAL:
+            self._warm = {"x": res["x"], "y": res["y"], "s": res["s"]}
+        return status, res["x"], int(res["info"]["iter"])
+
+    def _clarabel(self, A, b, q, lay):
+        import clarabel
+        import scipy.sparse as sp
+
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        for k, val in CLARABEL_OPTIONS.items():
+            setattr(settings, k, val)
+        cones = [clarabel.NonnegativeConeT(1), clarabel.SecondOrderConeT(lay.p + 2),
+                 clarabel.SecondOrderConeT(1 + lay.p + lay.m * lay.nt)] + [clarabel.PSDTriangleConeT(2 * lay.n)] * lay.m
+        P = sp.csc_matrix((lay.nx, lay.nx))
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+        status = _CLARABEL_STATUS.get(str(sol.status), cp.SOLVER_ERROR)
+        return status, np.asarray(sol.x, dtype=float), int(sol.iterations)

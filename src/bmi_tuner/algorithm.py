@@ -352,11 +352,14 @@ def tune(
         warm-started) is the default because it is 6-8x faster here than Clarabel (interior point),
         see :mod:`bmi_tuner._sdp`; its lower accuracy is harmless since candidates are checked exactly.
     bmi_time_limit : float or None
-        Wall-time budget (s) of one BMI, checked between convex solves (so it can be exceeded by one
-        solve, ~0.1-0.3 s at n = 18). Like ``max_inner`` it only ends that BMI: its last accepted
-        point is used and the outer iteration goes on. Default 5 s, the performance requirement;
-        typical BMIs at n = 18, p = 78 take 1-2 s and end on their own stopping rule. None: no cap
-        (deterministic runs, but a BMI of 30 solves took up to 7.5 s on the shared machine).
+        Wall-time budget (s) of one BMI's convex rounds, checked between convex solves (so it can be
+        exceeded by one solve, ~0.1-0.3 s at n = 18) and only after the first one: the one-off setup of
+        the SDP is not counted (``TuneResult.setup_seconds``), and phase 0 before a BMI has a budget of
+        the same length of its own. Like ``max_inner`` it only ends that BMI: its last accepted point is
+        used and the outer iteration goes on; a BMI that ran out of it in phase 1 without raising mu
+        ends the call as ``"stalled"`` (never ``"infeasible"``: running out of time is no evidence).
+        Default 5 s, the performance requirement; typical BMIs at n = 18, p = 78 take 1-2 s and end on
+        their own stopping rule. None: no cap (deterministic runs).
     time_limit : float or None
         Wall-time budget (s) of the whole call; when spent, tune returns with status
         ``"time_limit"`` (checked between convex solves and after each outer iteration).
@@ -715,8 +718,8 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
                         v.check_finite("sensitivity(xi0)", Sj)
                 return run.finish(st.EVALUATION_FAILED, f"sensitivity(xi) returned non-finite values at outer iteration {it}; xi is the last iterate with finite values")
         t_bmi = time.perf_counter()
-        bmi_deadline = None if o["bmi_time_limit"] is None else t_bmi + o["bmi_time_limit"]
-        p0 = run.phase0(S, bmi_deadline)
+        p0_deadline = None if o["bmi_time_limit"] is None else t_bmi + o["bmi_time_limit"]
+        p0 = run.phase0(S, p0_deadline)
         d0 = None if p0 is None else p0.d
         rho_start = run.rho
         if p0 is not None and p0.rho < target:
@@ -730,9 +733,10 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             continue
         if p0 is not None:
             run.p0_found = True
+        # The one-off build of the SDP is setup (TuneResult.setup_seconds), not part of this BMI's time or budget.
+        setup_before = 0.0 if run.solver is None else run.solver.sdp.setup_seconds
         if run.solver is None:
             run.solver = BMISolver(n, p, o)
-        setup_before = run.solver.sdp.setup_seconds
         if o["trust_radius"] is not None:
             r0 = o["trust_radius"]
         else:
@@ -741,7 +745,7 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             if run.step_scale is None:
                 run.step_scale = max(_default_radius(run.F, S), 0.0 if d0 is None else float(np.linalg.norm(d0)))
             r0 = run.step_scale
-        res = run.solver.solve(run.F, S, run.W, bmi_deadline, run.deadline, d0=d0, r0=r0,
+        res = run.solver.solve(run.F, S, run.W, o["bmi_time_limit"], run.deadline, d0=d0, r0=r0,
                                max_step=max(run.radius, float(np.linalg.norm(d0)) if d0 is not None else 0.0))
         bmi_seconds = time.perf_counter() - t_bmi - (run.solver.sdp.setup_seconds - setup_before)
         rho_hat = spectral_radius(product(_lin(run.F, S, res.dxi)))
@@ -765,6 +769,13 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
         elif res.status == st.INFEASIBLE or not feasible:
             run.add(record(run.rho, 0.0))
+            if res.status == st.BMI_TIME_LIMIT:
+                # Out of time without raising mu: no evidence of infeasibility, and a retry from the same
+                # point would repeat the same rounds.
+                return run.finish(st.STALLED, f"the BMI of outer iteration {it} stopped on bmi_time_limit = {o['bmi_time_limit']:g} s "
+                                  f"after {res.inner} SDP(s) in phase 1 without raising mu ({res.mu_start:.4g} -> {res.mu:.4g} <= 0): "
+                                  "no evidence of infeasibility; a larger bmi_time_limit (or None) lets phase 1 go on; "
+                                  "xi is the last accepted iterate")
             if res.status == st.SOLVER_FAILED:
                 return run.finish(st.SOLVER_FAILED, f"the conic solver failed in phase 1 of outer iteration {it} ({res.solver_status}) before a feasible point was found; xi is the last accepted iterate")
             if res.status == st.TIME_LIMIT:

@@ -101,16 +101,20 @@ def test_no_start_found_is_reported_as_infeasible_with_the_count():
 
 
 def test_paper_only_from_a_far_start_versus_phase0():
-    """Seed 1 puts the planted solution 14.7 from xi0: the BMI alone stalls in phase 1 at mu < 0
-    (documented before phase 0 existed); with phase 0 the same call converges."""
+    """Seed 1 puts the planted solution 14.7 from xi0: the BMI alone spends its whole first BMI in phase 1
+    and ends it without a certificate (mu < 0; before the direct conic form and the conditioning repair
+    it stalled there for good, now the uncertified step happens to land below the target); with phase 0
+    the same call converges in fewer SDPs."""
     from bmi_tuner.examples import planted_sof
 
     prob = planted_sof(6, ((1, 3), (1, 3)), rho0=1.5, seed=1)
     paper = tune(prob.jacobian, prob.sensitivity, prob.xi0, phase0=False)
     res = tune(prob.jacobian, prob.sensitivity, prob.xi0)
-    assert paper.status != statuses.CONVERGED
+    first = paper.history[0]
+    assert first.mu < 0 and first.phase1_iterations == first.inner_iterations
     assert res.status == statuses.CONVERGED, res.message
     assert res.history[0].phase0_starts >= 1
+    assert sum(r.inner_iterations for r in res.history) < sum(r.inner_iterations for r in paper.history)
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])

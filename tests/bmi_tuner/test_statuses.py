@@ -70,3 +70,56 @@ def test_max_iter(small):
     res = tune(small.jacobian, small.sensitivity, small.xi0, max_iter=1, target=0.1)
     assert res.status == "max_iter" and "max_iter = 1" in res.message
     assert res.iterations == 1 and res.spectral_radius == res.history[-1].rho
+
+
+# -- time limits and the one-off SDP setup -------------------------------------------------------------
+#: bmi_time_limit of these tests, s: far below the slowed-down setup (0.6 s) and above one small solve.
+_BMI_LIMIT = 0.3
+
+
+def test_slow_sdp_setup_is_not_charged_to_the_bmi_time_limit(small, monkeypatch):
+    """A one-off SDP setup longer than bmi_time_limit used to end the first BMI before its first solve,
+    and its mu <= 0 (the start) was reported as "infeasible" (seen at n = 28, p = 275 with cvxpy's
+    canonicalization). The setup is now setup time, and a BMI always solves at least one SDP."""
+    import time
+
+    import bmi_tuner._bmi as bmi_mod
+
+    class SlowSetup(sdp_mod.LinearizedSDP):
+        def __init__(self, *a, **k):
+            time.sleep(2 * _BMI_LIMIT)
+            super().__init__(*a, **k)
+
+    monkeypatch.setattr(bmi_mod, "LinearizedSDP", SlowSetup)
+    res = tune(small.jacobian, small.sensitivity, small.xi0, phase0=False, bmi_time_limit=_BMI_LIMIT)
+    assert res.status != "infeasible", res.message
+    assert res.status == "converged", res.message
+    assert res.setup_seconds >= 2 * _BMI_LIMIT
+    assert all(r.inner_iterations >= 1 for r in res.history)
+    # the setup is not part of any BMI's wall time
+    assert res.history[0].seconds < res.setup_seconds + res.history[0].sdp_seconds
+
+
+def test_bmi_time_limit_without_progress_is_stalled_not_infeasible(small, monkeypatch):
+    """A BMI that spends its bmi_time_limit in phase 1 without raising mu carries no evidence of
+    infeasibility: the call ends "stalled" and says why. (Negative control: the same BMI given its
+    rounds instead of a time limit ends on the paper's phase-1 stall criterion.)"""
+    import time
+
+    real = sdp_mod.LinearizedSDP.solve
+
+    def useless(self, solver, warm_start=True):
+        # The current point itself as the candidate: every round is rejected (no decrease).
+        sol = real(self, solver, warm_start)
+        time.sleep(0.4 * _BMI_LIMIT)
+        W0 = tuple(h @ h for h in self._W0h)
+        return sdp_mod.SDPSolution(W0, self._point["dxi0"].copy(), sol.mu, sol.objective, sol.status, solver, sol.seconds)
+
+    monkeypatch.setattr(sdp_mod.LinearizedSDP, "solve", useless)
+    res = tune(small.jacobian, small.sensitivity, small.xi0, phase0=False, bmi_time_limit=_BMI_LIMIT)
+    assert res.status == "stalled", res.message
+    assert "bmi_time_limit" in res.message and "no evidence of infeasibility" in res.message
+    assert res.history[0].bmi_status == "bmi_time_limit" and res.history[0].inner_iterations >= 1
+    np.testing.assert_array_equal(res.xi, small.xi0)
+    ctrl = tune(small.jacobian, small.sensitivity, small.xi0, phase0=False, bmi_time_limit=None)
+    assert ctrl.status == "infeasible" and ctrl.history[0].bmi_status == "infeasible"
