@@ -77,21 +77,23 @@ class BipedJacobian:
         self._key = None
         self._val = None
         if self.T is None:
-            A0 = self._raw(xi_from_gains(*initial_gains(k0=self.k0, k1=self.k1)))["A"]
+            A0 = self._raw(xi_from_gains(*initial_gains(k0=self.k0, k1=self.k1)), sensitivity=False)["A"]
             _, (scale, _) = matrix_balance(A0, permute=False, separate=True)
             self.T = np.asarray(scale, dtype=float)
 
-    def _raw(self, xi):
+    def _raw(self, xi, sensitivity=True):
+        # A alone when only A is asked for (the tuner's line-search trials and its final check): at output
+        # degree 3 the forward sensitivities cost ~60x the Jacobian itself (6 s against 0.1 s of CPU).
         key = np.asarray(xi, dtype=float).tobytes()
-        if key != self._key:
+        if key != self._key or (sensitivity and self._val["dA"] is None):
             t0 = time.perf_counter()
-            J = jacobian(self.lin, xi, k0=self.k0, k1=self.k1, sensitivity=True)
+            J = jacobian(self.lin, xi, k0=self.k0, k1=self.k1, sensitivity=sensitivity)
             VR, VL = self.V_R, self.V_L
             MR, ML = J.step_maps[Stance.RIGHT], J.step_maps[Stance.LEFT]
             self._val = {
                 "J": J,
                 "A": VR.T @ J.A @ VR,
-                "dA": np.einsum("ia,kij,jb->kab", VR, J.dA, VR),
+                "dA": np.einsum("ia,kij,jb->kab", VR, J.dA, VR) if sensitivity else None,
                 "AR": VL.T @ MR @ VR,
                 "AL": VR.T @ ML @ VL,
             }
@@ -105,18 +107,18 @@ class BipedJacobian:
 
     def A(self, xi) -> np.ndarray:
         """(17, 17) balanced section Jacobian."""
-        return self._bal(self._raw(xi)["A"])
+        return self._bal(self._raw(xi, sensitivity=False)["A"])
 
     def dA(self, xi) -> np.ndarray:
         """(p, 17, 17) its sensitivity (p = len(xi))."""
         return self._bal(self._raw(xi)["dA"])
 
     def spectral_radius(self, xi) -> float:
-        return float(np.max(np.abs(np.linalg.eigvals(self._raw(xi)["A"]))))
+        return float(np.max(np.abs(np.linalg.eigvals(self._raw(xi, sensitivity=False)["A"]))))
 
     # per-step factors (balanced): A = A_L A_R
     def factors(self, xi):
-        raw = self._raw(xi)
+        raw = self._raw(xi, sensitivity=False)
         return [self._bal(raw["AR"]), self._bal(raw["AL"])]
 
     def factor_sensitivities(self, xi):

@@ -47,3 +47,19 @@ def test_shipped_tuned_gains_are_stabilizing(orbit_lin):
     assert rho < 0.5
     hum_b, pro_b = load_gains_yaml(REPO / "ros2_ws" / "config" / "tuned_bmi.yaml")
     assert jacobian(orbit_lin, xi_from_gains(hum_b, pro_b)).spectral_radius < 0.5
+
+
+def test_jacobian_alone_is_lazy_and_agrees_with_the_sensitivity_run(orbit_lin):
+    """A(xi) without the forward sensitivities (what the tuner's line search asks for) is the A of the
+    run with them, and dA(xi) asked afterwards is computed then (not a stale None)."""
+    xi0 = xi_from_gains(*initial_gains())
+    lazy = BipedJacobian(orbit_lin, 900.0, 60.0)
+    A_only = lazy.A(xi0)
+    assert lazy._val["dA"] is None  # the cheap path was taken
+    S = lazy.dA(xi0)
+    J = jacobian(orbit_lin, xi0, sensitivity=True)
+    np.testing.assert_allclose(A_only, lazy.A(xi0), rtol=0, atol=1e-12 * np.abs(A_only).max())
+    V = lazy.V_R
+    S_ref = lazy._bal(np.einsum("ia,kij,jb->kab", V, J.dA, V))
+    np.testing.assert_allclose(S, S_ref, rtol=0, atol=1e-12 * np.abs(S_ref).max())
+    assert S.shape == (xi0.size, 17, 17)
