@@ -1,7 +1,10 @@
-"""The convex subproblem of one inner round, built once with ``cp.Parameter`` objects and re-solved.
+"""The convex subproblem of one inner round, built once and re-solved with new data.
 
-See the module docstring of :mod:`bmi_tuner.algorithm` for the mathematics. This module only builds
-the cvxpy problem, fills its parameters from a linearization point and calls the solver.
+See the module docstring of :mod:`bmi_tuner.algorithm` for the mathematics. Two statements of the same
+subproblem: :class:`LinearizedSDP`, what the tuner solves, writes the data of SCS's / Clarabel's
+standard conic form ``min q.x s.t. A x + s = b, s in K`` directly (numpy/scipy; the sparsity pattern is
+built once per shape, each solve writes only values); :class:`CvxpyLinearizedSDP`, the reference, states
+it in cvxpy with DPP parameters. ``tests/bmi_tuner/test_sdp_direct.py`` solves random instances both ways.
 
 The subproblem is written in coordinates normalized by the current Lyapunov matrix W0:
 ``W = W0^{1/2} (I + D) W0^{1/2}`` and ``Y(dxi) = W0^{-1/2} A_hat(dxi) W0^{1/2}``. The congruence

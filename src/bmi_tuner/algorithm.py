@@ -99,13 +99,18 @@ one LMI per step, ``[[W_{j+1}, A_hat_j W_j], [*, (1 - mu) W_j]] > 0`` (cyclicall
 the Lyapunov equation of the lifted block-cyclic matrix (:func:`bmi_tuner.linalg.lyapunov_start_cyclic`).
 :func:`tune` is the case m = 1 (same code).
 
-Speed: the SDP is built once per call of :func:`tune` (DPP, checked) and canonicalized once
-(``setup_seconds``); only parameter values change between solves, and the sum over the p
-sensitivities enters as one (n^2, p) parameter. The default solver is SCS, warm-started from the
-previous round (0.05-0.1 s per SDP and 1-2 s per BMI at n = 18, p = 78 on the shared 2-core
-machine); Clarabel, the fallback, is an interior-point method (more accurate, 0.5-1 s per SDP here,
-no warm start, so its BMIs usually end on the 5 s ``bmi_time_limit``). Either is safe because of the
-exact acceptance test.
+Speed: the SDP is assembled directly in the conic solver's standard form
+(:class:`bmi_tuner._sdp.LinearizedSDP`): the sparsity pattern of its data is computed once per call of
+:func:`tune` (``setup_seconds``, milliseconds) and each convex solve only writes the entries of A, b and
+q; the step is solved for in trust-region units (``dxi = dxi0 + r_xi u``), which cut SCS's iterations
+2.8x at p = 312. The cvxpy statement of the same subproblem (:class:`bmi_tuner._sdp.CvxpyLinearizedSDP`)
+is the reference it is tested against; its DPP canonicalization, with one (n^2, p) parameter of
+sensitivities, had cost 18-28 s at n = 18, p = 312 and minutes at n = 36, p = 325. The default solver
+is SCS, warm-started from the previous round (0.05-0.1 s per SDP at n = 18, p = 78; 0.3-1 s of CPU at
+n = 17..28, p = 275..312); Clarabel, the fallback, is an interior-point method (more accurate, 1-2 s per
+SDP at n = 18 and ~20 s at n = 28: the dense Hessian block of the PSD cone of order 2n in its KKT
+system), so its BMIs usually end on ``bmi_time_limit``. Either is safe because of the exact acceptance
+test.
 """
 
 from __future__ import annotations
@@ -240,7 +245,7 @@ class TuneResult:
         Lyapunov matrix (matrices) of the last BMI solved, certifying ``rho_hat``; None if none was
         solved.
     setup_seconds : float
-        One-time cost of building and canonicalizing the SDP (not included in any record's
+        One-time cost of building the SDP (its sparsity pattern; not included in any record's
         ``seconds``; included in ``elapsed``).
     """
 
