@@ -842,7 +842,7 @@ def _infeasible_message(run, S, it, p0, *, res=None, modes=None) -> str:
     if cond >= 0.5 * kappa:
         why += (f" The Lyapunov matrix reached cond(W) = {cond:.3g}, near the bound kappa = {kappa:g}:"
                 " a larger kappa may make the BMI feasible.")
-    how = ("converged" if res.status == st.INFEASIBLE else
+    how = ("stalled (its rounds stopped raising mu)" if res.status == st.INFEASIBLE else
            f"reached max_inner = {run.o['max_inner']} SDPs (raise max_inner if mu was still increasing)" if res.status == st.MAX_INNER else
            f"stopped ({res.status})")
     return (f"the BMI of outer iteration {it} has no feasible point: phase 1 (maximize mu) {how} at mu = {res.mu:.4g} <= 0 "
