@@ -123,3 +123,20 @@ def test_bmi_time_limit_without_progress_is_stalled_not_infeasible(small, monkey
     np.testing.assert_array_equal(res.xi, small.xi0)
     ctrl = tune(small.jacobian, small.sensitivity, small.xi0, phase0=False, bmi_time_limit=None)
     assert ctrl.status == "infeasible" and ctrl.history[0].bmi_status == "infeasible"
+
+
+def test_kappa_bound_is_named_and_the_certificate_keeps_the_bound():
+    """With a binding cond(W) <= kappa (kappa = 5 here), candidates beyond it are repaired and checked
+    exactly; a BMI stopped by the bound says so ("kappa_bound") and its W still certifies rho_hat."""
+    from bmi_tuner.statuses import BMI_STATUSES, KAPPA_BOUND
+
+    prob = planted_sof(6, ((1, 3), (1, 3)), rho0=1.5, seed=0)
+    kappa = 5.0
+    res = tune(prob.jacobian, prob.sensitivity, prob.xi0, kappa=kappa, target=0.5, max_iter=6)
+    assert KAPPA_BOUND in BMI_STATUSES
+    assert any(r.bmi_status == KAPPA_BOUND for r in res.history)
+    assert res.status == "converged", res.message
+    ev = np.linalg.eigvalsh(res.W)
+    assert ev[-1] / ev[0] <= kappa * (1 + 1e-9)
+    for r in res.history:
+        assert np.sqrt(1.0 - r.mu) >= r.rho_hat - 1e-9
