@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 
 #: Statuses of cvxpy that carry a usable point. The inaccurate one is used only after the point has
 #: been checked against the true BMI by the caller (never taken as optimal on trust).
@@ -252,7 +253,9 @@ _CLARABEL_STATUS = {"Solved": cp.OPTIMAL, "AlmostSolved": cp.OPTIMAL_INACCURATE,
                     "MaxTime": cp.USER_LIMIT}
 _SQRT2 = float(np.sqrt(2.0))
 #: Solve for the step in trust-region units: ``dxi = dxi0 + r_dxi u_d``, ``D_j = r_W u_D`` (a change of
-#: variables; the solution maps back exactly).
+#: variables; the solution maps back exactly). Without it the trust-region cone mixes its bound 1 with
+#: coefficients 1/r ~ 1e3-1e4 at small radii; replayed on the 26 SDPs of the first degree-3 biped BMI
+#: (n = 17, p = 312), SCS needed 8275 iterations with it and 22850 without (CPU 8.7 s against 21.8 s).
 SCALED = True
 
 
@@ -374,8 +377,6 @@ class _Layout:
         return vals[self.order]
 
     def matrix(self, vals):
-        import scipy.sparse as sp
-
         return sp.csc_matrix((vals, self.indices, self.indptr), shape=(self.nrows, self.nx))
 
     def rhs(self, L12c, eps, mu_lb, inv_rd_d0) -> np.ndarray:
@@ -533,7 +534,6 @@ class LinearizedSDP:
 
     def _clarabel(self, A, b, q, lay):
         import clarabel
-        import scipy.sparse as sp
 
         settings = clarabel.DefaultSettings()
         settings.verbose = False
