@@ -1,6 +1,8 @@
 """Scale benchmark: the generic BMI tuner on planted problems at the follow-ups' sizes.
 
-    python bench/bench_scale.py [--sizes 28:275 36:325] [--seeds 0] [--json bench/results/scale.json]
+    python bench/bench_scale.py [--sizes 28:275 36:325] [--seeds 0] [--variants default bmi_target bmi_only]
+        [--bmi-time-limit S] [--compare-sdp 18:312 28:275] [--json bench/results/scale.json] [--markdown PAGE.md]
+    python bench/bench_scale.py --render bench/results/scale.json --markdown docs/results/scale.md
 
 Each problem is a random decentralized static-output-feedback loop A(xi) = A0 + B K(xi) C with a
 planted stabilizing xi* (:func:`bmi_tuner.examples.planted_sof`): two local controllers whose gain
@@ -11,8 +13,10 @@ rho(A(xi0)) = rho0 > 1. The sizes are the follow-ups' (issue 14 item 4): the mul
 For every problem the bench prints one line per BMI (rho, mu, ||dxi||, inner SDPs, wall time and the
 part inside the conic solver), then the total, and writes everything to a JSON document stamped with
 the commit, the machine and its load average (timings on a shared machine vary: read the SDP share,
-measured in the same run, rather than absolute seconds). Asserts nothing; the goal (each size tuned
-in <= 2 minutes) is checked by reading the output.
+measured in the same run, and the CPU time, rather than absolute seconds). ``--compare-sdp`` also sets
+up and solves one SDP per given size with the cvxpy reference and the direct conic form in the same
+process. Asserts nothing; the goal (rho below the variant's target in <= 2 minutes) is printed per run
+and in the table (exit status 1 if a run missed it).
 """
 
 from __future__ import annotations
