@@ -1,24 +1,26 @@
-"""What the live view costs a lockstep run: ``biped-run`` with and without ``--foxglove``, alternated in pairs.
+"""What the live view costs a lockstep run: ``biped-run`` plain, with ``--foxglove`` and no viewer, and with
+``--foxglove`` and a viewer, alternated in rounds.
 
-    python bench/bench_live_view.py [--pairs 3] [--steps 6] [--port 8799] [--json ros2_ws/out/live_view.json]
+    python bench/bench_live_view.py [--pairs 3] [--steps 6] [--port 8799] [--topics /biped/state /biped/markers]
+                                    [--json ros2_ws/out/live_view.json]
 
-Each pair runs the same walk twice, in random order: once plain, once with ``--foxglove PORT`` and a real
-client connected (``websockets`` speaking the Foxglove protocol: it subscribes to every advertised channel
-and drains the messages, as a Foxglove window would). The figure is the ratio of the loop's wall seconds
-per sim second (``RunSummary.wall_per_sim``, discovery excluded) with / without, per pair (the two runs of a
-pair see about the same machine load), and its median; and, steadier on a shared machine, the ratio of the
-CPU seconds the whole run used (biped-run and every node, ``RUSAGE_CHILDREN``) per sim second: the work the
-bridge adds, whatever the other load. The client (a thread of this process) is not counted. ``--no-bag`` in
-both, so only the live view differs.
-"""
-
+Each round (``--pairs``) runs the same walk three times, in random order: plain; with ``--foxglove PORT`` and
+no client ("idle": the bridge advertises every topic but, subscribing on demand, has no ROS subscription);
+with ``--foxglove PORT`` and a real client (``websockets`` speaking the Foxglove protocol, a thread of this
+process) subscribed to ``--topics`` (default ``/biped/state`` and ``/biped/markers``, what the shipped
+Foxglove layout's 3D panel and plots need; ``all``: every advertised channel) and draining the messages.
+The figures are, per round and against that round's plain run (the runs of a round see about the same
+machine load), the ratio of the loop's wall seconds per sim second (``RunSummary.wall_per_sim``, discovery
+excluded) and, steadier on a shared machine, of the CPU seconds the whole run used (biped-run and every
+node, ``RUSAGE_CHILDREN``) per sim second; then their medians over the rounds. The client is not counted.
+``--no-bag`` in all runs, so only the live view differs. The JSON records the load average before and after
+every run.
 from __future__ import annotations
 
 import argparse
 import asyncio
 import json
 import os
-import platform
 import random
 import resource
 import statistics
@@ -35,11 +37,13 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 class Client(threading.Thread):
-    """A Foxglove WebSocket client that subscribes to every channel it is offered and counts the messages."""
+    """A Foxglove WebSocket client that subscribes to the channels of ``topics`` (None: every channel it is
+    offered) and counts the messages."""
 
-    def __init__(self, port: int, stop: threading.Event):
+    def __init__(self, port: int, stop: threading.Event, topics: list[str] | None):
         super().__init__(daemon=True)
-        self.port, self.stop, self.messages, self.channels, self.error = port, stop, 0, 0, None
+        self.port, self.stop, self.topics = port, stop, set(topics) if topics is not None else None
+        self.messages, self.channels, self.error = 0, 0, None
 
     def run(self) -> None:
         try:
@@ -69,14 +73,20 @@ class Client(threading.Thread):
                 if isinstance(frame, str):
                     msg = json.loads(frame)
                     if msg.get("op") == "advertise":
-                        subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]]
+                        subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]
+                                if self.topics is None or ch["topic"] in self.topics]
                         self.channels += len(subs)
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        if subs:
+                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                 else:
                     self.messages += 1
 
 
-def one_run(steps: int, port: int | None, domain: int) -> dict:
+#: The three configurations of a round: (name, live view on, client connected).
+CONFIGS = (("plain", False, False), ("idle", True, False), ("client", True, True))
+
+
+def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None = None, client_on: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         summary = Path(tmp) / "summary.json"
         argv = [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(steps), "--no-bag", "--summary", str(summary)]
@@ -84,9 +94,11 @@ def one_run(steps: int, port: int | None, domain: int) -> dict:
         client = None
         if port is not None:
             argv += ["--foxglove", str(port)]
-            client = Client(port, stop)
-            client.start()
+            if client_on:
+                client = Client(port, stop, topics)
+                client.start()
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         r = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
@@ -99,50 +111,65 @@ def one_run(steps: int, port: int | None, domain: int) -> dict:
         if r.returncode not in (0, 1):
             raise RuntimeError(f"biped-run failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
         s = json.loads(summary.read_text())
-    out = {"foxglove": port is not None, "ticks": s["ticks"], "sim_time_s": s["sim_time"], "wall_time_s": s["wall_time"],
-           "wall_per_sim": s["wall_time"] / s["sim_time"], "process_wall_s": total, "cpu_s": cpu,
-           "cpu_per_sim": cpu / s["sim_time"]}
+    out = {"foxglove": port is not None, "client": client is not None, "ticks": s["ticks"], "sim_time_s": s["sim_time"],
+           "wall_time_s": s["wall_time"], "wall_per_sim": s["wall_time"] / s["sim_time"], "process_wall_s": total,
+           "cpu_s": cpu, "cpu_per_sim": cpu / s["sim_time"], "load_avg_1min": [load0, os.getloadavg()[0]]}
     if client is not None:
         out.update(client_messages=client.messages, client_channels=client.channels, client_error=client.error)
     return out
 
 
+def _spread(values: list[float]) -> dict:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values)}
+
+
 def main(argv=None) -> int:
+    from biped_core.provenance import run_meta
+
     ap = argparse.ArgumentParser(prog="bench/bench_live_view.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--pairs", type=int, default=3, help="pairs of runs, with and without the live view (3)")
+    ap.add_argument("--pairs", type=int, default=3, help="rounds of the three runs (plain, idle live view, live view with a client) (3)")
     ap.add_argument("--steps", type=int, default=6, help="steps per run (6)")
     ap.add_argument("--port", type=int, default=8799, help="port of the live view (8799)")
+    ap.add_argument("--topics", nargs="+", default=["/biped/state", "/biped/markers"], metavar="TOPIC",
+                    help="topics the client subscribes to ('all': every channel; default /biped/state /biped/markers)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "34")), help="ROS_DOMAIN_ID ($ROS_DOMAIN_ID or 34)")
     ap.add_argument("--json", metavar="PATH", default=str(DEFAULT_JSON), help=f"results file ({DEFAULT_JSON.relative_to(REPO)})")
     args = ap.parse_args(argv)
+    if args.pairs < 1 or args.steps < 1:
+        ap.error("--pairs and --steps must be >= 1")
+    topics = None if args.topics == ["all"] else args.topics
     rng = random.Random(0)
-    pairs = []
+    load_start = os.getloadavg()
+    rounds = []
     for i in range(args.pairs):
-        order = [None, args.port]
+        order = list(CONFIGS)
         rng.shuffle(order)
         runs = {}
-        for port in order:
-            r = one_run(args.steps, port, args.domain)
-            runs["with" if port else "without"] = r
-            extra = f", client got {r['client_messages']} messages on {r['client_channels']} channels" if port else ""
-            print(f"  pair {i + 1}: {'with' if port else 'without'} live view: {r['wall_per_sim']:.2f} wall s per sim s{extra}", flush=True)
-        runs["ratio"] = runs["with"]["wall_per_sim"] / runs["without"]["wall_per_sim"]
-        runs["cpu_ratio"] = runs["with"]["cpu_per_sim"] / runs["without"]["cpu_per_sim"]
-        pairs.append(runs)
-        print(f"  pair {i + 1}: wall ratio {runs['ratio']:.3f}, CPU ratio {runs['cpu_ratio']:.3f} "
-              f"({runs['without']['cpu_per_sim']:.2f} -> {runs['with']['cpu_per_sim']:.2f} CPU s per sim s)", flush=True)
-    ratios = [p["ratio"] for p in pairs]
-    cpu_ratios = [p["cpu_ratio"] for p in pairs]
-    doc = {"meta": {"command": " ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
-                    "git_commit": subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip(),
-                    "host": platform.node(), "cpus": os.cpu_count(), "load_avg": os.getloadavg(), "steps": args.steps},
-           "pairs": pairs, "ratio_median": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
-           "cpu_ratio_median": statistics.median(cpu_ratios)}
+        for name, live, client_on in order:
+            r = one_run(args.steps, args.port if live else None, args.domain, topics, client_on)
+            runs[name] = r
+            extra = f", client got {r['client_messages']} messages on {r['client_channels']} channels" if client_on else ""
+            print(f"  round {i + 1}: {name:6s}: {r['wall_per_sim']:.2f} wall s, {r['cpu_per_sim']:.2f} CPU s per sim s "
+                  f"(load {r['load_avg_1min'][0]:.1f}){extra}", flush=True)
+        for name in ("idle", "client"):
+            runs[f"{name}_ratio"] = runs[name]["wall_per_sim"] / runs["plain"]["wall_per_sim"]
+            runs[f"{name}_cpu_ratio"] = runs[name]["cpu_per_sim"] / runs["plain"]["cpu_per_sim"]
+        rounds.append(runs)
+        print(f"  round {i + 1}: idle wall ratio {runs['idle_ratio']:.3f}, CPU {runs['idle_cpu_ratio']:.3f}; "
+              f"client wall ratio {runs['client_ratio']:.3f}, CPU {runs['client_cpu_ratio']:.3f}", flush=True)
+    doc = {"meta": run_meta(command=" ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
+                            load_avg=os.getloadavg(), load_avg_start=load_start, steps=args.steps, client_topics=topics or "all"),
+           "rounds": rounds}
+    for key in ("idle_ratio", "idle_cpu_ratio", "client_ratio", "client_cpu_ratio"):
+        doc[key] = _spread([r[key] for r in rounds])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(doc, indent=1))
-    print(f"live view: wall s per sim s with / without = {statistics.median(ratios):.3f} (median of {len(ratios)} pairs; "
-          f"{min(ratios):.3f}..{max(ratios):.3f}); CPU s per sim s with / without = {statistics.median(cpu_ratios):.3f}; "
-          f"wrote {args.json}")
+    Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"live view, with / without, median of {len(rounds)} rounds (min..max), load average {load_start[0]:.1f} -> "
+          f"{os.getloadavg()[0]:.1f}:")
+    for name in ("idle", "client"):
+        w, c = doc[f"{name}_ratio"], doc[f"{name}_cpu_ratio"]
+        print(f"  {name:6s}: wall {w['median']:.3f} ({w['min']:.3f}..{w['max']:.3f}), CPU {c['median']:.3f} ({c['min']:.3f}..{c['max']:.3f})")
+    print(f"wrote {args.json}")
     return 0
 
 

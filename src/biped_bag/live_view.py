@@ -14,8 +14,14 @@ publishers wait) with a Foxglove server in place of the bag writer
 (:class:`FoxgloveSink`, on ``foxglove-sdk``): every topic of the graph becomes a channel whose schema is
 the topic's full ``ros2msg`` definition (the one a bag stores) and whose messages are the CDR bytes as
 DDS delivered them, never decoded or re-encoded, at their sim time (``--wall-time``: the reception time).
-A message is only handed to the server while a client is subscribed (``Channel.has_sinks``), so an open
-server without a viewer costs the graph one more subscriber per topic and nothing else. No parameter
+Subscriptions on demand, as ``foxglove_bridge`` does: every graph topic is advertised as a channel as soon
+as it has a publisher, but the bridge's ROS subscription to it exists only while at least one client is
+subscribed to that channel (the server listener's ``on_subscribe`` / ``on_unsubscribe``, which the server
+also calls for a client that disconnects; the recorder polls :meth:`FoxgloveSink.wanted` every
+``--poll-period``, so a subscription follows a client's within 0.1 s). An open server without a viewer
+therefore adds no reader to any topic of the graph, and a viewer of ``/biped/state`` only one reader on
+that topic. In sim-time mode ``/clock`` is also subscribed while a client watches a topic without a stamp
+of its own (``/rosout``, ``/parameter_events``: their log time is the latest ``/clock``). No parameter
 snapshot (there is no bag to keep it in).
 """
 
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -55,8 +62,11 @@ class FoxgloveSink:
         except ImportError as exc:
             raise LiveViewError(f"the live view needs foxglove-sdk ({exc}); run ros2_ws/bootstrap.sh") from None
         self._foxglove = foxglove
+        self._lock = threading.Lock()
+        #: channel id -> ids of the clients subscribed to it (updated by the server's thread)
+        self._clients: dict[int, set[int]] = {}
         try:
-            self._server = foxglove.start_server(name="biped graph", host=host, port=int(port))
+            self._server = foxglove.start_server(name="biped graph", host=host, port=int(port), server_listener=_Listener(self))
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise LiveViewError(f"cannot serve the live view on {host}:{port} ({exc}); pick another --foxglove PORT") from None
         self._channels: list[Any] = []
@@ -74,6 +84,27 @@ class FoxgloveSink:
         self._channels.append(fg.Channel(name, schema=schema, message_encoding=SERIALIZATION_FORMAT))
         return len(self._channels) - 1
 
+    def wanted(self, key: int) -> bool:
+        """At least one client is subscribed to the channel of topic ``key`` (the recorder, in on-demand
+        mode, keeps a ROS subscription to the topic exactly while this holds)."""
+        cid = self._channels[key].id()
+        with self._lock:
+            return bool(self._clients.get(cid))
+
+    def subscribed_channels(self) -> dict[str, int]:
+        """``{topic: number of clients subscribed}`` for the channels with at least one."""
+        with self._lock:
+            counts = {cid: len(c) for cid, c in self._clients.items() if c}
+        return {ch.topic(): counts[ch.id()] for ch in self._channels if ch.id() in counts}
+
+    def _client_subscribed(self, client_id: int, channel_id: int, on: bool) -> None:
+        with self._lock:
+            clients = self._clients.setdefault(channel_id, set())
+            if on:
+                clients.add(client_id)
+            else:
+                clients.discard(client_id)
+
     def active(self, key: int) -> bool:
         """A client is subscribed to topic ``key`` (the recorder skips the message otherwise)."""
         return self._channels[key].has_sinks()
@@ -90,6 +121,21 @@ class FoxgloveSink:
         for ch in self._channels:
             ch.close()
         self._server.stop()
+
+
+class _Listener:
+    """The foxglove server listener (``foxglove.websocket.ServerListener`` protocol): keeps the sink's
+    record of which client is subscribed to which channel. Called on the server's thread: it only updates
+    the record, the recorder's executor thread creates and destroys the subscriptions."""
+
+    def __init__(self, sink: FoxgloveSink):
+        self._sink = sink
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self._sink._client_subscribed(client.id, channel.id, True)
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self._sink._client_subscribed(client.id, channel.id, False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -120,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(["biped-live-view", *argv])[1:])
     options = RecorderOptions(poll_period=args.poll_period, parameter_snapshot=False, use_sim_time=not args.wall_time, depth=100,
-                              best_effort=True)
+                              best_effort=True, on_demand=True)
     try:
         options.validate()
         if not 0 <= args.port <= 65535:

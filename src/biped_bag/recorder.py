@@ -51,6 +51,7 @@ services are given up after ``--snapshot-timeout`` s (30) with a warning.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import sys
@@ -92,6 +93,10 @@ class RecorderOptions:
     #: Subscribe best effort whatever the publishers offer (the live view: a slow viewer must never make a
     #: reliable publisher wait; a bag needs reliable).
     best_effort: bool = False
+    #: Subscribe to a topic only while the writer asks for it (the live view: ``writer.wanted(key)``, true
+    #: while a client is subscribed to the channel); the topic is still added (``writer.add_topic``, the
+    #: channel advertised) as soon as it has a publisher. Checked at every poll.
+    on_demand: bool = False
 
     def validate(self) -> None:
         """Raise :class:`BagArgumentError` for out-of-range values."""
@@ -151,6 +156,15 @@ class _Snapshot:
     names: list[str] = field(default_factory=list)
 
 
+@functools.lru_cache(maxsize=None)
+def _has_own_stamp(type_name: str) -> bool:
+    """Messages of this type carry their sim time (a header stamp, the /clock value, a marker's stamp)."""
+    from biped_bag.cdr import stamp_reader
+    from biped_bag.format import message_definition
+
+    return stamp_reader(type_name, message_definition(type_name)) is not None
+
+
 def _fqn(name: str, namespace: str) -> str:
     return f"{namespace.rstrip('/')}/{name}"
 
@@ -189,6 +203,8 @@ class Recorder(Node):
         self._wanted = set(options.topics) if options.topics else None
         self._subs: dict[str, Any] = {}
         self._sub_qos: dict[str, Any] = {}
+        #: every topic added to the writer: name -> (key, type name, message class)
+        self._topics: dict[str, tuple[int, str, Any]] = {}
         self._pub_counts: dict[str, int] = {}
         self._skipped: set[str] = set()
         self._snapshots: dict[str, _Snapshot] = {}
@@ -277,6 +293,8 @@ class Recorder(Node):
         return on_message
 
     def _subscribe(self, name: str, type_name: str) -> None:
+        """Add topic ``name`` to the writer (once it has a publisher) and subscribe, or with ``on_demand``
+        leave the subscription to :meth:`_sync_demand`."""
         pubs = self.get_publishers_info_by_topic(name)
         if not pubs:
             return  # wait for a publisher: its QoS decides ours
@@ -286,9 +304,20 @@ class Recorder(Node):
             self.get_logger().warning(f"not recording {name}: {exc}")
             self._skipped.add(name)
             return
-        offered = [p.qos_profile for p in pubs]
-        qos = subscription_qos(offered, self._opts.depth, self._opts.best_effort)
-        key = self._writer.add_topic(name, type_name, [qos_to_dict(p) for p in offered])
+        key = self._writer.add_topic(name, type_name, [qos_to_dict(p.qos_profile) for p in pubs])
+        self._topics[name] = (key, type_name, msg_class)
+        if self._opts.on_demand:
+            self.get_logger().info(f"offering {name} [{type_name}] (subscribed while a client wants it)")
+            return
+        self._open(name)
+
+    def _open(self, name: str) -> bool:
+        """Create the subscription of an added topic; False if it has no publisher at the moment."""
+        key, type_name, msg_class = self._topics[name]
+        pubs = self.get_publishers_info_by_topic(name)
+        if not pubs:
+            return False
+        qos = subscription_qos([p.qos_profile for p in pubs], self._opts.depth, self._opts.best_effort)
         self._subs[name] = self.create_subscription(msg_class, name, self._make_callback(key, type_name), qos, raw=True)
         self._sub_qos[name] = qos
         self._pub_counts[name] = len(pubs)
@@ -296,6 +325,26 @@ class Recorder(Node):
             f"recording {name} [{type_name}] ({qos.reliability.short_key}, {qos.durability.short_key}, "
             f"depth {qos.depth}, {len(pubs)} publisher(s))"
         )
+        return True
+
+    def _close(self, name: str) -> None:
+        self.destroy_subscription(self._subs.pop(name))
+        self._sub_qos.pop(name, None)
+        self._pub_counts.pop(name, None)
+        self.get_logger().info(f"stopped recording {name} (no client wants it)")
+
+    def _sync_demand(self) -> None:
+        """``on_demand``: subscribe to the topics the writer wants, drop the others. In sim-time mode /clock
+        is also kept while a wanted topic has no stamp of its own (its log time is the latest /clock)."""
+        from biped_bag.cdr import CLOCK_TYPE
+
+        wanted = {name for name, (key, _, _) in self._topics.items() if self._writer.wanted(key)}
+        if self._opts.use_sim_time and any(not _has_own_stamp(self._topics[n][1]) for n in wanted):
+            wanted |= {n for n, (_, t, _) in self._topics.items() if t == CLOCK_TYPE}
+        for name in sorted(set(self._subs) - wanted):
+            self._close(name)
+        for name in sorted(wanted - set(self._subs)):
+            self._open(name)
 
     def _check_new_publishers(self, name: str) -> None:
         """Warn when a publisher that the existing subscription cannot match appears."""
@@ -320,8 +369,9 @@ class Recorder(Node):
 
     def _poll(self) -> None:
         for name, types in self.get_topic_names_and_types():
-            if name in self._subs:
-                self._check_new_publishers(name)
+            if name in self._topics:
+                if name in self._subs:
+                    self._check_new_publishers(name)
                 continue
             if name in self._skipped or not self._selected(name):
                 continue
@@ -330,6 +380,8 @@ class Recorder(Node):
                 self._skipped.add(name)
                 continue
             self._subscribe(name, types[0])
+        if self._opts.on_demand:
+            self._sync_demand()
         if self._snapshot_key is not None:
             self._poll_snapshots()
 
@@ -426,7 +478,13 @@ class Recorder(Node):
 
     @property
     def recorded_topics(self) -> list[str]:
+        """The topics subscribed to now."""
         return sorted(self._subs)
+
+    @property
+    def offered_topics(self) -> list[str]:
+        """Every topic added to the writer (with ``on_demand``: advertised, whether subscribed or not)."""
+        return sorted(self._topics)
 
 
 # --- command line -----------------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """The live view (``python -m biped_bag.live_view``, what ``biped-run --foxglove`` starts): a real WebSocket
 client speaking the Foxglove protocol (``websockets``) connects, finds /biped/state and /biped/markers
 advertised with their ros2msg schemas, subscribes, and decodes the CDR payloads it receives, stamped with
-the messages' sim time."""
+the messages' sim time. And the bridge subscribes on demand, as foxglove_bridge does: every topic is
+advertised, but a topic has the bridge's ROS subscription only while a client is subscribed to its channel."""
 
 from __future__ import annotations
 
@@ -70,9 +71,9 @@ def test_client_subscribes_and_decodes_state_and_markers(ros, spawn):
     node = ros.node("sim_stand_in")
     state_pub = node.create_publisher(JointState, "/biped/state", 10)
     marker_pub = node.create_publisher(MarkerArray, "/biped/markers", 10)
-    wait_until(lambda: state_pub.get_subscription_count() and marker_pub.get_subscription_count(), 30, "the bridge's subscriptions")
-    bridge.wait_for_line(r"recording /biped/markers", 30)
-    bridge.wait_for_line(r"recording /biped/state", 30)
+    bridge.wait_for_line(r"offering /biped/markers", 30)
+    bridge.wait_for_line(r"offering /biped/state", 30)
+    assert state_pub.get_subscription_count() == 0 and marker_pub.get_subscription_count() == 0  # no client yet
 
     import threading
 
@@ -116,3 +117,74 @@ def test_client_subscribes_and_decodes_state_and_markers(ros, spawn):
         stamp = arr.markers[0].header.stamp
         assert log_ns == stamp.sec * 1_000_000_000 + stamp.nanosec
     assert bridge.stop() == 0, bridge.stderr
+
+
+def _graph_subscriptions(node, topic: str) -> int:
+    """Subscriptions to ``topic`` the ROS graph knows of (the bridge's, as no other node subscribes)."""
+    return len(node.get_subscriptions_info_by_topic(topic))
+
+
+def test_subscriptions_follow_the_clients(ros, spawn):
+    """A channel no client subscribes to has no ROS subscription; subscribing creates it, unsubscribing or
+    disconnecting removes it, the channel stays advertised, and a second client keeps it alive."""
+    import websockets
+    from sensor_msgs.msg import Imu, JointState
+
+    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    node = ros.node("sim_stand_in")
+    state_pub = node.create_publisher(JointState, "/biped/state", 10)
+    imu_pub = node.create_publisher(Imu, "/biped/imu", 10)
+    bridge.wait_for_line(r"offering /biped/state", 30)
+    bridge.wait_for_line(r"offering /biped/imu", 30)
+    #: s; the bridge polls every 0.1 s, DDS discovery of a new reader takes up to a few seconds under load
+    settle = 30.0
+
+    async def until(predicate, what):
+        loop = asyncio.get_running_loop()
+        end = loop.time() + settle
+        while not predicate():
+            assert loop.time() < end, f"timed out waiting for {what}"
+            await asyncio.sleep(0.05)
+
+    async def connect():
+        ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
+        channels = {}
+        while not {"/biped/state", "/biped/imu"} <= set(channels):
+            msg = json.loads(await asyncio.wait_for(ws.recv(), settle))
+            if msg["op"] == "advertise":
+                channels.update({ch["topic"]: ch["id"] for ch in msg["channels"]})
+        return ws, channels
+
+    async def run():
+        a, channels = await connect()
+        await asyncio.sleep(1.0)  # several polls of the bridge with a client connected but not subscribed
+        assert _graph_subscriptions(node, "/biped/state") == 0 and _graph_subscriptions(node, "/biped/imu") == 0
+        await a.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/biped/state"]}]}))
+        await until(lambda: state_pub.get_subscription_count() == 1, "the bridge's /biped/state subscription")
+        await asyncio.sleep(1.0)
+        assert _graph_subscriptions(node, "/biped/imu") == 0, "a channel nobody subscribed to got a ROS subscription"
+        # a second client on the same channel, then the first leaves: the subscription stays
+        b, _ = await connect()
+        await b.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/biped/state"]}]}))
+        await asyncio.sleep(0.5)
+        await a.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [1]}))
+        await asyncio.sleep(1.0)
+        assert state_pub.get_subscription_count() == 1, "unsubscribing one of two clients dropped the subscription"
+        # the last client unsubscribes: the subscription goes
+        await b.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [7]}))
+        await until(lambda: _graph_subscriptions(node, "/biped/state") == 0, "the bridge to drop /biped/state")
+        # ... and a disconnect counts as unsubscribing
+        await a.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 2, "channelId": channels["/biped/imu"]}]}))
+        await until(lambda: imu_pub.get_subscription_count() == 1, "the bridge's /biped/imu subscription")
+        await a.close()
+        await until(lambda: _graph_subscriptions(node, "/biped/imu") == 0, "the bridge to drop /biped/imu on disconnect")
+        # the channels stay advertised to a new client
+        c, channels_again = await connect()
+        assert channels_again["/biped/state"] == channels["/biped/state"]
+        await c.close()
+        await b.close()
+
+    asyncio.run(run())
+    out = bridge.stderr
+    assert bridge.stop() == 0, out
