@@ -15,6 +15,8 @@ excluded) and, steadier on a shared machine, of the CPU seconds the whole run us
 node, ``RUSAGE_CHILDREN``) per sim second; then their medians over the rounds. The client is not counted.
 ``--no-bag`` in all runs, so only the live view differs. The JSON records the load average before and after
 every run.
+"""
+
 from __future__ import annotations
 
 import argparse
