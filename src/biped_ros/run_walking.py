@@ -140,6 +140,8 @@ RECORDER_MODULE = "biped_bag.recorder"
 LIVE_VIEW_NODE = "foxglove_bridge"
 LIVE_VIEW_MODULE = "biped_bag.live_view"
 DEFAULT_FOXGLOVE_PORT = 8765
+#: The extra processes the simulator waits for before tick 0 (they must hear every message).
+GATING_EXTRAS = (RECORDER_NODE,)
 
 
 def default_bag_root(env: dict | None = None) -> Path:
@@ -167,9 +169,10 @@ def default_bag_dir(root: Path, now: datetime.datetime | None = None) -> Path:
 def extra_processes(args) -> list[tuple[str, list[str]]]:
     """HOOK: extra processes to start with the graph, as ``[(node name, argv), ...]``.
 
-    Started before the nodes and stopped after them; the simulator waits until each of them
-    subscribes to every topic of the graph. Today: the bag recorder (unless ``--no-bag``) and the live
-    view (``--foxglove``).
+    Started before the nodes and stopped after them; the simulator waits until each of them in
+    :data:`GATING_EXTRAS` subscribes to every topic of the graph. Today: the bag recorder (unless
+    ``--no-bag``) and the live view (``--foxglove``; not gating: it subscribes to a topic only while a
+    Foxglove client watches it).
     """
     out = []
     if args.bag:
@@ -623,7 +626,7 @@ def run(argv=None) -> int:
     if args.bag:
         os.makedirs(os.path.dirname(args.bag), exist_ok=True)
     extras = extra_processes(args)
-    wait_for = [name for name, _ in extras] + list(args.wait_for)
+    wait_for = [name for name, _ in extras if name in GATING_EXTRAS] + list(args.wait_for)
     tuner, tuner_result, wait_subs = [], None, []
     if args.tune_after is not None:
         tuner_result = os.path.join(tmp.name, "tuner.json")
