@@ -142,6 +142,8 @@ def main(argv=None) -> int:
     topics = None if args.topics == ["all"] else args.topics
     rng = random.Random(0)
     load_start = os.getloadavg()
+    meta = run_meta(command=" ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
+                    load_avg_start=load_start, steps=args.steps, client_topics=topics or "all")  # the code that runs: at the start
     rounds = []
     for i in range(args.pairs):
         order = list(CONFIGS)
@@ -159,9 +161,7 @@ def main(argv=None) -> int:
         rounds.append(runs)
         print(f"  round {i + 1}: idle wall ratio {runs['idle_ratio']:.3f}, CPU {runs['idle_cpu_ratio']:.3f}; "
               f"client wall ratio {runs['client_ratio']:.3f}, CPU {runs['client_cpu_ratio']:.3f}", flush=True)
-    doc = {"meta": run_meta(command=" ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
-                            load_avg=os.getloadavg(), load_avg_start=load_start, steps=args.steps, client_topics=topics or "all"),
-           "rounds": rounds}
+    doc = {"meta": {**meta, "load_avg_end": os.getloadavg()}, "rounds": rounds}
     for key in ("idle_ratio", "idle_cpu_ratio", "client_ratio", "client_cpu_ratio"):
         doc[key] = _spread([r[key] for r in rounds])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
