@@ -103,7 +103,11 @@ def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None 
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        r = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+        for attempt in range(3):  # a run killed by a signal from outside (another session's cleanup) is run again
+            r = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+            if r.returncode >= 0:
+                break
+            print(f"  (biped-run killed by signal {-r.returncode} from outside: run again)", flush=True)
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         total = time.perf_counter() - t0
         cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)  # biped-run and every node it reaped
