@@ -49,7 +49,13 @@ def main(argv=None) -> int:
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
     p.add_argument("--no-proof", action="store_true", help="skip the closed-loop simulations")
     p.add_argument("--no-basin", action="store_true", help="skip the basin bisections")
-    p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations")
+    p.add_argument("--workers", type=int, default=2, help="processes for the proof simulations (and the basin walks' local pool or LocalCluster)")
+    p.add_argument("--basin-json", type=Path, default=None, metavar="PATH",
+                   help="results file of the basin walks, each written as it finishes (ros2_ws/out/basin_walks.json); "
+                        "see python -m bmi_tuner.basin")
+    from biped_core.campaign import add_arguments as add_campaign_arguments
+
+    add_campaign_arguments(p, default_workers=None, what="basin walks")
     p.add_argument("--subject", type=Path, default=None,
                    help="subject/device YAML (ros2_ws/subjects/); the gait must be designed for it")
     p.add_argument("--allow-subject-mismatch", action="store_true",
@@ -62,6 +68,8 @@ def main(argv=None) -> int:
     p.add_argument("--robust-start", type=Path, default=None, help="with --robust: start xi .npy (default tuned.xi.npy)")
     p.add_argument("--robust-iter", type=int, default=20, help="with --robust: iterations (default 20)")
     args = p.parse_args(argv)
+    if args.scheduler and args.executor != "dask":
+        p.error("--scheduler needs --executor dask")
     if args.out is None and args.subject is None:
         args.out = DEFAULT_OUT
     if args.robust:
@@ -198,7 +206,7 @@ def main(argv=None) -> int:
 
 
 def _proof(model, gait_path, xi0, xi, args) -> dict:
-    from biped_core.verification import WalkPool, basin, paper_test
+    from biped_core.verification import WalkPool, paper_test
 
     out = {}
     for label, x in (("tuned", xi), ("initial", xi0)):
@@ -215,13 +223,38 @@ def _proof(model, gait_path, xi0, xi, args) -> dict:
             out[f"walks{key}"] = [w.as_dict() for w in singles + [all9]]
             print(f"[{label}] paper test: single components {'all converge' if out['converges_single_components' + key] else 'NOT all converge'}, "
                   f"all 9 {'converge' if all9.converged else 'do not converge'} ({time.perf_counter() - t:.0f} s)", flush=True)
-            if not args.no_basin:
-                prog = lambda line: print(f"[{label}] {line}", flush=True)  # noqa: E731
-                hi = 8.0 if label == "tuned" else 2.0
-                out[f"basin_single_deg_s{key}"] = basin(pool, single=True, hi=hi, progress=prog)
-                out[f"basin_all_deg_s{key}"] = basin(pool, single=False, hi=hi, progress=prog)
-                print(f"[{label}] basin: single components {out['basin_single_deg_s' + key]:.3f} deg/s, "
-                      f"all 9 {out['basin_all_deg_s' + key]:.3f} deg/s", flush=True)
+    if not args.no_basin:
+        out.update(_basins(gait_path, xi0, xi, args))
+    return out
+
+
+def _basins(gait_path, xi0, xi, args) -> dict:
+    """The four basin bisections (tuned and initial gains, readings (a) and (b)) at once, every walk a campaign
+    job (:mod:`bmi_tuner.basin`: results file, ``--resume``, ``--executor dask``)."""
+    from biped_core.campaign import CampaignError, ResultsFile
+
+    from .basin import DEFAULT_HI, DEFAULT_HI_INITIAL, DEFAULT_JSON, TOOL, BasinSpec, result_key, run_basins, settings_of
+
+    xis = {"tuned": xi, "initial": xi0}
+    specs = [BasinSpec(label, reading, hi=DEFAULT_HI if label == "tuned" else DEFAULT_HI_INITIAL)
+             for label in xis for reading in ("single", "all")]
+    path = args.basin_json or DEFAULT_JSON
+    settings = settings_of(xis, n_steps=50, gait_path=gait_path, subject_path=args.subject, k0=args.k0, k1=args.k1)
+    try:
+        results = ResultsFile(path, TOOL, settings, result_key, resume=args.resume)
+        print(f"basins: 4 bisections, every walk to {path} ({len(results.results)} already there)", flush=True)
+        b = run_basins(specs, xis, results, n_steps=50, gait_path=gait_path, subject_path=args.subject, k0=args.k0, k1=args.k1,
+                       executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                       progress=lambda line: print(line, flush=True))
+    except CampaignError as exc:
+        print(f"basins: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    out = {}
+    for label, key in (("tuned", ""), ("initial", "_initial")):
+        out[f"basin_single_deg_s{key}"] = b[f"{label} single"]
+        out[f"basin_all_deg_s{key}"] = b[f"{label} all"]
+        print(f"[{label}] basin: single components {b[label + ' single']:.3f} deg/s, all 9 {b[label + ' all']:.3f} deg/s", flush=True)
+    out["basin_walks_file"] = str(path)
     return out
 
 
