@@ -14,7 +14,11 @@ machine load), the ratio of the loop's wall seconds per sim second (``RunSummary
 excluded) and, steadier on a shared machine, of the CPU seconds the whole run used (biped-run and every
 node, ``RUSAGE_CHILDREN``) per sim second; then their medians over the rounds. The client is not counted.
 ``--no-bag`` in all runs, so only the live view differs. The JSON records the load average before and after
-every run.
+every run. On a shared machine the lockstep graph's own CPU per sim second moves with the load (contention
+costs spinning and switching), so the bench also samples the bridge process's own CPU time (``/proc``,
+every 0.2 s until it exits) and gives it as a share of the plain run's CPU: the bridge's work, which the
+load does not inflate much. What it does not count: the extra DDS send in the publishers for a
+subscribed topic (in the "client" run's total, not in the bridge's share).
 """
 
 from __future__ import annotations
@@ -84,6 +88,58 @@ class Client(threading.Thread):
                     self.messages += 1
 
 
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _children_matching(ppid: int, needle: str) -> list[int]:
+    """Pids of the children of ``ppid`` whose command line contains ``needle``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            if int(stat[stat.rindex(")") + 2:].split()[1]) != ppid:
+                continue
+            if needle in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                out.append(int(d.name))
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+def _cpu_s(pid: int) -> float | None:
+    """utime + stime of a live process, s (None once it is gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+class BridgeCpu(threading.Thread):
+    """Samples the CPU time of biped-run's live-view child every 0.2 s until it exits: its last sample is the
+    bridge's own CPU (short by at most its last 0.2 s, the shutdown)."""
+
+    def __init__(self, parent: int, stop: threading.Event):
+        super().__init__(daemon=True)
+        self.parent, self.stop, self.cpu_s = parent, stop, None
+
+    def run(self) -> None:
+        pid = None
+        while not self.stop.is_set():
+            if pid is None:
+                found = _children_matching(self.parent, "biped_bag.live_view")
+                pid = found[0] if found else None
+            if pid is not None:
+                c = _cpu_s(pid)
+                if c is None:
+                    return
+                self.cpu_s = c
+            self.stop.wait(0.2)
+
+
 #: The three configurations of a round: (name, live view on, client connected).
 CONFIGS = (("plain", False, False), ("idle", True, False), ("client", True, True))
 
@@ -104,7 +160,15 @@ def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None 
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         for attempt in range(3):  # a run killed by a signal from outside (another session's cleanup) is run again
-            r = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+            proc = subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            sampler = BridgeCpu(proc.pid, threading.Event())
+            if port is not None:
+                sampler.start()
+            stdout, stderr = proc.communicate(timeout=1800)
+            sampler.stop.set()
+            if port is not None:
+                sampler.join(5)
+            r = subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
             if r.returncode >= 0:
                 break
             print(f"  (biped-run killed by signal {-r.returncode} from outside: run again)", flush=True)
@@ -120,6 +184,8 @@ def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None 
     out = {"foxglove": port is not None, "client": client is not None, "ticks": s["ticks"], "sim_time_s": s["sim_time"],
            "wall_time_s": s["wall_time"], "wall_per_sim": s["wall_time"] / s["sim_time"], "process_wall_s": total,
            "cpu_s": cpu, "cpu_per_sim": cpu / s["sim_time"], "load_avg_1min": [load0, os.getloadavg()[0]]}
+    if port is not None:
+        out.update(bridge_cpu_s=sampler.cpu_s, bridge_cpu_per_sim=(sampler.cpu_s or 0.0) / s["sim_time"])
     if client is not None:
         out.update(client_messages=client.messages, client_channels=client.channels, client_error=client.error)
     return out
@@ -162,19 +228,23 @@ def main(argv=None) -> int:
         for name in ("idle", "client"):
             runs[f"{name}_ratio"] = runs[name]["wall_per_sim"] / runs["plain"]["wall_per_sim"]
             runs[f"{name}_cpu_ratio"] = runs[name]["cpu_per_sim"] / runs["plain"]["cpu_per_sim"]
+            # the bridge's own CPU against the plain run's: what it adds whatever the load does to the graph
+            runs[f"{name}_bridge_cpu_share"] = runs[name]["bridge_cpu_per_sim"] / runs["plain"]["cpu_per_sim"]
         rounds.append(runs)
-        print(f"  round {i + 1}: idle wall ratio {runs['idle_ratio']:.3f}, CPU {runs['idle_cpu_ratio']:.3f}; "
-              f"client wall ratio {runs['client_ratio']:.3f}, CPU {runs['client_cpu_ratio']:.3f}", flush=True)
+        print(f"  round {i + 1}: idle wall ratio {runs['idle_ratio']:.3f}, CPU {runs['idle_cpu_ratio']:.3f}, bridge "
+              f"{runs['idle']['bridge_cpu_per_sim']:.3f} CPU s per sim s; client wall ratio {runs['client_ratio']:.3f}, "
+              f"CPU {runs['client_cpu_ratio']:.3f}, bridge {runs['client']['bridge_cpu_per_sim']:.3f} CPU s per sim s", flush=True)
     doc = {"meta": {**meta, "load_avg_end": os.getloadavg()}, "rounds": rounds}
-    for key in ("idle_ratio", "idle_cpu_ratio", "client_ratio", "client_cpu_ratio"):
+    for key in ("idle_ratio", "idle_cpu_ratio", "idle_bridge_cpu_share", "client_ratio", "client_cpu_ratio", "client_bridge_cpu_share"):
         doc[key] = _spread([r[key] for r in rounds])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
     print(f"live view, with / without, median of {len(rounds)} rounds (min..max), load average {load_start[0]:.1f} -> "
           f"{os.getloadavg()[0]:.1f}:")
     for name in ("idle", "client"):
-        w, c = doc[f"{name}_ratio"], doc[f"{name}_cpu_ratio"]
-        print(f"  {name:6s}: wall {w['median']:.3f} ({w['min']:.3f}..{w['max']:.3f}), CPU {c['median']:.3f} ({c['min']:.3f}..{c['max']:.3f})")
+        w, c, b = doc[f"{name}_ratio"], doc[f"{name}_cpu_ratio"], doc[f"{name}_bridge_cpu_share"]
+        print(f"  {name:6s}: wall {w['median']:.3f} ({w['min']:.3f}..{w['max']:.3f}), CPU {c['median']:.3f} ({c['min']:.3f}..{c['max']:.3f}); "
+              f"the bridge's own CPU {100 * b['median']:.1f} % of the plain run's ({100 * b['min']:.1f}..{100 * b['max']:.1f})")
     print(f"wrote {args.json}")
     return 0
 
