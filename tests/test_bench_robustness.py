@@ -188,35 +188,14 @@ def test_campaign_on_a_local_cluster_killed_and_resumed_equals_one_run(tmp_path)
     """An uninterrupted run (process pool) against a dask LocalCluster run killed (SIGKILL of the whole process
     group) after its first finished walk and resumed: the same walks, bit for bit; the killed run's file held the
     finished walks. A subset run (reading (c) alone) reproduces its walk of the full run (same noise)."""
-    import os
-    import signal
-    import subprocess
-    import time
+    from .campaign_kill import kill_after_first_job
 
     full, out = _campaign(tmp_path, "full", "--workers", "2")
     assert full["meta"]["complete"] and len(full["walks"]) == 3 and "ETA" in out
 
     path = tmp_path / "dask.json"
-    proc = subprocess.Popen([sys.executable, str(REPO / "bench" / "robustness.py"), *CAMPAIGN, "--json", str(path),
-                             "--executor", "dask", "--workers", "1"],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 600
-        first = None
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                first = json.loads(path.read_text())
-            except (OSError, ValueError):
-                first = None
-            if first and first["walks"]:
-                break
-            time.sleep(0.2)
-        assert first and first["walks"] and not first["meta"]["complete"], proc.stdout.read() if proc.poll() is not None else ""
-        os.killpg(proc.pid, signal.SIGKILL)  # the launcher, the scheduler and the worker
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(30)
+    kill_after_first_job([sys.executable, str(REPO / "bench" / "robustness.py"), *CAMPAIGN, "--json", str(path),
+                          "--executor", "dask", "--workers", "1"], path, REPO, timeout=600)
     killed = json.loads(path.read_text())
     assert 1 <= len(killed["walks"]) < 3 and not killed["meta"]["complete"]
     done_before = len(killed["walks"])

@@ -9,11 +9,8 @@ full model through ``python -m bmi_tuner.basin``, killed with SIGKILL on a dask 
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +18,8 @@ import pytest
 
 from biped_core.campaign import ResultsFile
 from bmi_tuner.basin import BasinError, BasinSpec, Bisection, result_key, run_basins
+
+from ..campaign_kill import kill_after_first_job
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -184,26 +183,8 @@ def test_real_bisection_killed_and_resumed_equals_one_run(tmp_path):
     full, out = _basin_cli(tmp_path / "full.json", "--workers", "1")
     assert full["meta"]["complete"] and "ETA" in out and "basin tuned all:" in out
     path = tmp_path / "dask.json"
-    proc = subprocess.Popen([sys.executable, "-m", "bmi_tuner.basin", *REAL, "--json", str(path), "--executor", "dask",
-                             "--workers", "1"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 900
-        first = None
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                first = json.loads(path.read_text())
-            except (OSError, ValueError):
-                first = None
-            if first and first["walks"]:
-                break
-            time.sleep(0.2)
-        assert first and first["walks"] and not first["meta"]["complete"], proc.stdout.read() if proc.poll() is not None else ""
-        os.killpg(proc.pid, signal.SIGKILL)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(30)
+    kill_after_first_job([sys.executable, "-m", "bmi_tuner.basin", *REAL, "--json", str(path), "--executor", "dask",
+                          "--workers", "1"], path, REPO)
     killed = json.loads(path.read_text())
     assert len(killed["walks"]) < len(full["walks"]) and not killed["meta"]["complete"]
     resumed, out = _basin_cli(path, "--executor", "dask", "--workers", "1", "--resume")
