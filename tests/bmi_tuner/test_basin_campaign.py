@@ -191,3 +191,32 @@ def test_real_bisection_killed_and_resumed_equals_one_run(tmp_path):
     assert f"{len(killed['walks'])} walks already in" in out
     assert resumed["basins"] == full["basins"]
     assert _walks(resumed) == _walks(full)
+
+
+def test_bmi_tune_runs_the_four_bisections_and_reports_them(tmp_path, monkeypatch, capsys):
+    """bmi-tune's basin stage: the four bisections (tuned on [0, 8], initial on [0, 2], readings (a) and (b))
+    handed to run_basins with the campaign options, and the report keys it always had."""
+    import argparse
+
+    from biped_core.gait import default_gait_path
+    from bmi_tuner import basin, cli
+
+    seen = {}
+
+    def fake_run_basins(specs, xis, results, **kw):
+        seen.update(specs=list(specs), xis=xis, results=results, kw=kw)
+        return {s.name: s.hi / 2 for s in specs}
+
+    monkeypatch.setattr(basin, "run_basins", fake_run_basins)
+    args = argparse.Namespace(basin_json=tmp_path / "b.json", resume=False, executor="dask", workers=3,
+                              scheduler="tcp://host:8786", subject=None, k0=1.0, k1=2.0)
+    out = cli._basins(default_gait_path(), np.zeros(3), np.ones(3), args)
+    assert [(s.name, s.hi, s.resolution) for s in seen["specs"]] == [
+        ("tuned single", 8.0, 0.125), ("tuned all", 8.0, 0.125), ("initial single", 2.0, 0.125), ("initial all", 2.0, 0.125)]
+    assert seen["kw"]["executor"] == "dask" and seen["kw"]["scheduler"] == "tcp://host:8786" and seen["kw"]["workers"] == 3
+    assert seen["results"].path == tmp_path / "b.json" and seen["results"].settings["k0"] == 1.0
+    assert out == {"basin_single_deg_s": 4.0, "basin_all_deg_s": 4.0, "basin_single_deg_s_initial": 1.0,
+                   "basin_all_deg_s_initial": 1.0, "basin_walks_file": str(tmp_path / "b.json")}
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--scheduler", "tcp://host:8786"])
+    assert exc.value.code == 2 and "--scheduler needs --executor dask" in capsys.readouterr().err
