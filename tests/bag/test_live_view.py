@@ -140,13 +140,6 @@ def test_subscriptions_follow_the_clients(ros, spawn):
     #: s; the bridge polls every 0.1 s, DDS discovery of a new reader takes up to a few seconds under load
     settle = 30.0
 
-    async def until(predicate, what):
-        loop = asyncio.get_running_loop()
-        end = loop.time() + settle
-        while not predicate():
-            assert loop.time() < end, f"timed out waiting for {what}"
-            await asyncio.sleep(0.05)
-
     async def connect():
         ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
         channels = {}
@@ -161,7 +154,7 @@ def test_subscriptions_follow_the_clients(ros, spawn):
         await asyncio.sleep(1.0)  # several polls of the bridge with a client connected but not subscribed
         assert _graph_subscriptions(node, "/biped/state") == 0 and _graph_subscriptions(node, "/biped/imu") == 0
         await a.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/biped/state"]}]}))
-        await until(lambda: state_pub.get_subscription_count() == 1, "the bridge's /biped/state subscription")
+        await _until(lambda: state_pub.get_subscription_count() == 1, "the bridge's /biped/state subscription")
         await asyncio.sleep(1.0)
         assert _graph_subscriptions(node, "/biped/imu") == 0, "a channel nobody subscribed to got a ROS subscription"
         # a second client on the same channel, then the first leaves: the subscription stays
@@ -173,12 +166,12 @@ def test_subscriptions_follow_the_clients(ros, spawn):
         assert state_pub.get_subscription_count() == 1, "unsubscribing one of two clients dropped the subscription"
         # the last client unsubscribes: the subscription goes
         await b.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [7]}))
-        await until(lambda: _graph_subscriptions(node, "/biped/state") == 0, "the bridge to drop /biped/state")
+        await _until(lambda: _graph_subscriptions(node, "/biped/state") == 0, "the bridge to drop /biped/state")
         # ... and a disconnect counts as unsubscribing
         await a.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 2, "channelId": channels["/biped/imu"]}]}))
-        await until(lambda: imu_pub.get_subscription_count() == 1, "the bridge's /biped/imu subscription")
+        await _until(lambda: imu_pub.get_subscription_count() == 1, "the bridge's /biped/imu subscription")
         await a.close()
-        await until(lambda: _graph_subscriptions(node, "/biped/imu") == 0, "the bridge to drop /biped/imu on disconnect")
+        await _until(lambda: _graph_subscriptions(node, "/biped/imu") == 0, "the bridge to drop /biped/imu on disconnect")
         # the channels stay advertised to a new client
         c, channels_again = await connect()
         assert channels_again["/biped/state"] == channels["/biped/state"]
@@ -188,3 +181,42 @@ def test_subscriptions_follow_the_clients(ros, spawn):
     asyncio.run(run())
     out = bridge.stderr
     assert bridge.stop() == 0, out
+
+
+def test_a_stampless_topic_brings_clock_along(ros, spawn):
+    """In sim-time mode a message without a stamp of its own (/parameter_events) is logged at the latest
+    /clock: while a client watches it, the bridge subscribes to /clock too, and drops it with the client."""
+    import websockets
+    from rosgraph_msgs.msg import Clock
+
+    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    node = ros.node("clock_stand_in")
+    clock_pub = node.create_publisher(Clock, "/clock", 10)
+    bridge.wait_for_line(r"offering /clock", 30)
+    bridge.wait_for_line(r"offering /parameter_events", 30)
+
+    async def run():
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+            channels = {}
+            while "/parameter_events" not in channels:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                if msg["op"] == "advertise":
+                    channels.update({ch["topic"]: ch["id"] for ch in msg["channels"]})
+            await asyncio.sleep(1.0)
+            assert clock_pub.get_subscription_count() == 0
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/parameter_events"]}]}))
+            await _until(lambda: clock_pub.get_subscription_count() == 1, "/clock subscribed for /parameter_events")
+            await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [1]}))
+            await _until(lambda: _graph_subscriptions(node, "/clock") == 0, "/clock dropped with its client")
+
+    asyncio.run(run())
+    assert bridge.stop() == 0, bridge.stderr
+
+
+async def _until(predicate, what, timeout=30.0):
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    while not predicate():
+        assert loop.time() < end, f"timed out waiting for {what}"
+        await asyncio.sleep(0.05)
