@@ -31,7 +31,6 @@ import argparse
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 from biped_bag.format import SCHEMA_ENCODING, SERIALIZATION_FORMAT, message_definition
@@ -70,7 +69,7 @@ class FoxgloveSink:
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise LiveViewError(f"cannot serve the live view on {host}:{port} ({exc}); pick another --foxglove PORT") from None
         self._channels: list[Any] = []
-        self.bag_dir = Path(f"ws://{host}:{self.port}")  # what the recorder logs as its destination
+        self.bag_dir = f"ws://{host}:{self.port}"  # what the recorder logs as its destination (a Path would drop a /)
         self.messages = 0
 
     @property
