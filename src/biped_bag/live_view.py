@@ -28,6 +28,7 @@ snapshot (there is no bag to keep it in).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 import time
@@ -37,6 +38,8 @@ from biped_bag.format import SCHEMA_ENCODING, SERIALIZATION_FORMAT, message_defi
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
+#: Hz of wall time per channel sent to the viewers (see :class:`FoxgloveSink`).
+DEFAULT_MAX_RATE = 100.0
 NODE_NAME = "foxglove_bridge"
 
 
@@ -53,9 +56,17 @@ class FoxgloveSink:
         TCP port (0: any free port; :attr:`port` tells which).
     host : str
         Interface to bind (``0.0.0.0`` to serve other machines).
+    max_rate : float
+        Hz of wall time: at most this many messages per second per channel go to the clients (the first
+        one after each 1 / max_rate s; the others of a 1 kHz topic are dropped before they are sent).
+        0: every message. A screen shows 60 frames a second; what the clients do not get, the bag has.
     """
 
-    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST):
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, max_rate: float = DEFAULT_MAX_RATE):
+        if not (math.isfinite(max_rate) and max_rate >= 0):
+            raise LiveViewError(f"--max-rate must be a finite number >= 0 Hz (0: every message), got {max_rate!r}")
+        self._min_gap_ns = int(round(1e9 / max_rate)) if max_rate > 0 else 0
+        self._next_ns: list[int] = []
         try:
             import foxglove
         except ImportError as exc:
@@ -71,6 +82,7 @@ class FoxgloveSink:
         self._channels: list[Any] = []
         self.bag_dir = f"ws://{host}:{self.port}"  # what the recorder logs as its destination (a Path would drop a /)
         self.messages = 0
+        self.throttled = 0
 
     @property
     def port(self) -> int:
@@ -81,6 +93,7 @@ class FoxgloveSink:
         fg = self._foxglove
         schema = fg.Schema(name=type_name, encoding=SCHEMA_ENCODING, data=message_definition(type_name).encode("utf-8"))
         self._channels.append(fg.Channel(name, schema=schema, message_encoding=SERIALIZATION_FORMAT))
+        self._next_ns.append(0)
         return len(self._channels) - 1
 
     def wanted(self, key: int) -> bool:
@@ -110,11 +123,19 @@ class FoxgloveSink:
 
     def write(self, key: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None, sequence: int = 0,
               receive_ns: int | None = None) -> None:
-        """Send one message to the subscribed clients (nothing when none is)."""
+        """Send one message to the subscribed clients (nothing when none is, or when the channel sent one
+        less than 1 / max_rate s of wall time ago)."""
         ch = self._channels[key]
-        if ch.has_sinks():
-            ch.log(bytes(data), log_time=int(log_time_ns))
-            self.messages += 1
+        if not ch.has_sinks():
+            return
+        if self._min_gap_ns:
+            t = receive_ns if receive_ns is not None else time.monotonic_ns()
+            if t < self._next_ns[key]:
+                self.throttled += 1
+                return
+            self._next_ns[key] = t + self._min_gap_ns
+        ch.log(bytes(data), log_time=int(log_time_ns))
+        self.messages += 1
 
     def close(self) -> None:
         for ch in self._channels:
@@ -147,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port of the WebSocket server ({DEFAULT_PORT}; 0: any free port)")
     p.add_argument("--host", default=DEFAULT_HOST, help=f"interface to bind ({DEFAULT_HOST}; 0.0.0.0 serves other machines)")
     p.add_argument("--wall-time", action="store_true", help="stamp messages with their reception time instead of their sim time")
+    p.add_argument("--max-rate", type=float, default=DEFAULT_MAX_RATE,
+                   help=f"at most this many messages per second (wall time) per topic to the viewers ({DEFAULT_MAX_RATE:g}; 0: every message)")
     p.add_argument("--poll-period", type=float, default=0.1, help="graph polling period, s (0.1)")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor: 'events' (EventsExecutor, fastest; default) or 'single' (SingleThreadedExecutor)")
@@ -170,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.validate()
         if not 0 <= args.port <= 65535:
             raise BagArgumentError(f"--port must be 0..65535, got {args.port}")
-        sink = FoxgloveSink(args.port, args.host)
+        sink = FoxgloveSink(args.port, args.host, args.max_rate)
     except (BagArgumentError, LiveViewError) as exc:
         print(f"biped-live-view: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
@@ -195,7 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node is not None:
             node.stop()
         sink.close()
-        print(f"[foxglove_bridge] stopped: {sink.messages} messages sent", file=sys.stderr, flush=True)
+        print(f"[foxglove_bridge] stopped: {sink.messages} messages sent, {sink.throttled} above --max-rate not sent",
+              file=sys.stderr, flush=True)
         if executor is not None:
             executor.shutdown()
         if node is not None:

@@ -220,3 +220,44 @@ async def _until(predicate, what, timeout=30.0):
     while not predicate():
         assert loop.time() < end, f"timed out waiting for {what}"
         await asyncio.sleep(0.05)
+
+
+class _FakeChannel:
+    """A channel with one subscribed client, recording what is logged to it."""
+
+    def __init__(self):
+        self.logged: list[int] = []
+
+    def has_sinks(self) -> bool:
+        return True
+
+    def log(self, data: bytes, log_time: int) -> None:
+        self.logged.append(log_time)
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("max_rate, sent", [(100.0, list(range(0, 100, 10))), (0.0, list(range(100)))])
+def test_max_rate_sends_the_first_message_of_each_interval(max_rate, sent):
+    """--max-rate 100: of a 1 kHz topic (wall time) the first message of each 10 ms goes out; 0: all."""
+    from biped_bag.live_view import FoxgloveSink
+
+    sink = FoxgloveSink(port=0, max_rate=max_rate)
+    try:
+        ch = _FakeChannel()
+        sink._channels.append(ch)
+        sink._next_ns.append(0)
+        for k in range(100):  # 0.1 s at 1 kHz; the log time (sim time) is k, the reception k ms
+            sink.write(0, k, b"\x00", receive_ns=k * 1_000_000)
+        assert ch.logged == sent and sink.messages == len(sent) and sink.throttled == 100 - len(sent)
+    finally:
+        sink.close()
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_bad_max_rate_is_refused_before_the_server_starts(bad):
+    from biped_bag.live_view import FoxgloveSink, LiveViewError
+
+    with pytest.raises(LiveViewError, match="--max-rate must be a finite number >= 0 Hz"):
+        FoxgloveSink(port=0, max_rate=bad)
