@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import threading
 import time
@@ -38,6 +39,8 @@ from biped_bag.format import SCHEMA_ENCODING, SERIALIZATION_FORMAT, message_defi
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
+#: Niceness increment of the bridge process (it yields the CPU to the graph's nodes).
+DEFAULT_NICE = 10
 #: Hz of wall time per channel sent to the viewers (see :class:`FoxgloveSink`).
 DEFAULT_MAX_RATE = 100.0
 NODE_NAME = "foxglove_bridge"
@@ -170,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wall-time", action="store_true", help="stamp messages with their reception time instead of their sim time")
     p.add_argument("--max-rate", type=float, default=DEFAULT_MAX_RATE,
                    help=f"at most this many messages per second (wall time) per topic to the viewers ({DEFAULT_MAX_RATE:g}; 0: every message)")
+    p.add_argument("--nice", type=int, default=DEFAULT_NICE,
+                   help=f"lower the bridge's CPU priority by this much (os.nice; {DEFAULT_NICE}): a viewer must not take "
+                        "CPU from the control loop; 0 keeps the priority")
     p.add_argument("--poll-period", type=float, default=0.1, help="graph polling period, s (0.1)")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor: 'events' (EventsExecutor, fastest; default) or 'single' (SingleThreadedExecutor)")
@@ -193,6 +199,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.validate()
         if not 0 <= args.port <= 65535:
             raise BagArgumentError(f"--port must be 0..65535, got {args.port}")
+        if not 0 <= args.nice <= 19:
+            raise BagArgumentError(f"--nice must be 0..19, got {args.nice}")
+        if args.nice:
+            os.nice(args.nice)
         sink = FoxgloveSink(args.port, args.host, args.max_rate)
     except (BagArgumentError, LiveViewError) as exc:
         print(f"biped-live-view: {type(exc).__name__}: {exc}", file=sys.stderr)

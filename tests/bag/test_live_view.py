@@ -63,8 +63,13 @@ def _messages(port: int, topics: list[str], want: int, timeout: float) -> tuple[
 
 
 def test_client_subscribes_and_decodes_state_and_markers(ros, spawn):
+    import os
+
     bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
     port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    # the bridge yields the CPU to the graph: its niceness is the test's + 10 (--nice default)
+    with open(f"/proc/{bridge.proc.pid}/stat") as fh:
+        assert int(fh.read().rsplit(")", 1)[1].split()[16]) == min(19, os.nice(0) + 10)
     from sensor_msgs.msg import JointState
     from visualization_msgs.msg import Marker, MarkerArray
 
