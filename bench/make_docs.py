@@ -59,6 +59,12 @@ SOURCES = {
                              "python bench/snapshot.py poincare_check -- biped-poincare --check --json"),
     "speed_ab": Source("docs/data/speed_ab.json",
                        "python bench/speed_ab.py --before CHECKOUT_OF_c57d763 --rounds 3 --runs 2 --json docs/data/speed_ab.json"),
+    "sof": Source("bench/results/sof_benchmark.json", "python bench/sof_benchmark.py --json bench/results/sof_benchmark.json"),
+    "sof_h3": Source("bench/results/sof_benchmark_h1e-3.json",
+                     "python bench/sof_benchmark.py --methods tune,baseline --h 1e-3 --json bench/results/sof_benchmark_h1e-3.json"),
+    "starts": Source("bench/results/intuitive_starts.json",
+                     "python bench/intuitive_starts.py --only 0..99 && python bench/intuitive_starts.py --report "
+                     "--json bench/results/intuitive_starts.json --markdown docs/results/intuitive_starts.md"),
     "speed_floor": Source("docs/data/speed_floor.json",
                           "python bench/bench_floor.py --runs 2 --executor events single waitset --messages --pinned --json docs/data/speed_floor.json"),
 }

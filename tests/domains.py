@@ -26,14 +26,15 @@ def _worker() -> tuple[int, int]:
     return index, max(count, 1)
 
 
-def _share() -> list[int]:
-    index, count = _worker()
+def share(index: int, count: int) -> list[int]:
+    """The domains of worker ``index`` of ``count``, in a random order (another suite on the machine most
+    likely starts elsewhere)."""
     ids = [d for d in range(DOMAIN_RANGE[0], DOMAIN_RANGE[1] + 1) if d % count == index % count]
-    random.SystemRandom().shuffle(ids)  # another suite on the machine most likely starts elsewhere
+    random.SystemRandom().shuffle(ids)
     return ids
 
 
-_cycle = itertools.cycle(_share())
+_cycle = itertools.cycle(share(*_worker()))
 
 
 def fresh_domain() -> int:
