@@ -55,24 +55,30 @@ def biped_run(env, tmp_path, *args, timeout=180, during=None):
     return proc, RunSummary.read(str(summary))
 
 
-def test_default_run_walks_with_the_tuned_gains_and_matches_the_offline_sampled_simulation(ros_env, tmp_path, model):
-    """Defaults: tuned gains (ros2_ws/config/tuned.yaml), -2 deg/s on the torso roll rate (reading (a))."""
-    proc, s = biped_run(ros_env, tmp_path)
+def assert_walk_matches_offline(s, model, gains, label: str) -> None:
+    """A completed run of the paper's default perturbation (-2 deg/s on the torso roll rate, reading (a))
+    equals the core's offline sampled simulation with ``gains``: impact states to :data:`TOL`, impact
+    times to 1e-12 s."""
     assert s.status == "completed" and s.steps_walked == STEPS
-    assert "gains at the start: tuned" in proc.out
-    assert "initial perturbation: -2 deg/s on d torso_roll (one velocity component: reading (a)" in proc.out
     want = np.zeros(NQ)
     want[COORDINATE_NAMES.index("torso_roll")] = -2.0
     np.testing.assert_array_equal(s.perturbation_deg_s, want)
-
     x0 = np.asarray(s.initial_state).copy()
     x0[NQ:] += np.deg2rad(want)
-    ref = simulate_sampled(model, x0, sampled_controller(model, *controllers_for(load_gains_yaml(TUNED))), STEPS, dt=s.control_period)
+    ref = simulate_sampled(model, x0, sampled_controller(model, *controllers_for(gains)), STEPS, dt=s.control_period)
     assert ref.n_steps == STEPS
     err = np.abs(s.impact_states - ref.impact_states).max()
-    print(f"\ntuned gains, {STEPS} steps: max |x+_ros - x+_simulate_sampled| = {err:.3g}; deviation per step {s.deviations}")
+    print(f"\n{label} gains, {STEPS} steps: max |x+_ros - x+_simulate_sampled| = {err:.3g}; deviation per step {s.deviations}")
     assert err <= TOL
     np.testing.assert_allclose([imp["t_impact"] for imp in s.impacts], [r.t_impact for r in ref.steps], rtol=0, atol=1e-12)
+
+
+def test_default_run_walks_with_the_tuned_gains_and_matches_the_offline_sampled_simulation(ros_env, tmp_path, model):
+    """Defaults: tuned gains (ros2_ws/config/tuned.yaml), -2 deg/s on the torso roll rate (reading (a))."""
+    proc, s = biped_run(ros_env, tmp_path)
+    assert "gains at the start: tuned" in proc.out
+    assert "initial perturbation: -2 deg/s on d torso_roll (one velocity component: reading (a)" in proc.out
+    assert_walk_matches_offline(s, model, load_gains_yaml(TUNED), "tuned")
 
 
 def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tmp_path, model, ros_context):
