@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .layout import Stance
+
 #: Environment variable: the cache directory, or ``off`` to compute every time.
 CACHE_ENV = "BIPED_CACHE_DIR"
 #: Bumped when the entry layout changes.
@@ -58,8 +60,6 @@ def _code_files() -> list[Path]:
 def fingerprint(model, gait) -> str:
     """Hex key of (model, gait, code) for the decoupling splines (see the module docstring)."""
     import pinocchio as pin
-
-    from .layout import Stance
 
     h = hashlib.sha256(f"orbit_decoupling v{FORMAT} pinocchio {pin.__version__}".encode())
     for path in _code_files():
@@ -99,18 +99,12 @@ def load(key: str):
             splines, shapes = {}, {}
             for i, name in enumerate(names):
                 sub, stance = name.rsplit(":", 1)
-                splines[(sub, _stance(int(stance)))] = BSpline(z[f"t{i}"], z[f"c{i}"], int(z[f"k{i}"]), extrapolate=bool(z[f"e{i}"]))
+                splines[(sub, Stance(int(stance)))] = BSpline(z[f"t{i}"], z[f"c{i}"], int(z[f"k{i}"]), extrapolate=bool(z[f"e{i}"]))
             for sub, rows, cols in z["shapes"]:
                 shapes[str(sub)] = (int(rows), int(cols))
         return splines, shapes
     except Exception:  # noqa: BLE001 - a damaged or foreign file: recompute and overwrite it
         return None
-
-
-def _stance(code: int):
-    from .layout import Stance
-
-    return Stance(code)
 
 
 def store(key: str, splines: dict, shapes: dict) -> Path | None:
