@@ -6,7 +6,8 @@
 
 The starts come from :func:`bmi_tuner.intuitive.intuitive_starts` (the generator ``bench/handover.py``
 scans). Each start is tuned by :func:`bmi_tuner.biped.tune_biped` with its defaults (the paper's
-single Lyapunov matrix, target rho < 0.5, at most 10 outer iterations, no hand-chosen trust radius)
+single Lyapunov matrix, target rho < 0.5, at most ``DEFAULT_MAX_ITER`` = 30 outer iterations, no
+hand-chosen trust radius)
 and its outcome written to ``--dir`` as one JSON file per start, so an interrupted run resumes where it
 stopped (finished starts are skipped). ``--report`` aggregates the directory: a table (start, rho(A(xi0)),
 final rho, iterations, status, wall time) and how many reached rho < 0.5, with the time statistics,
@@ -55,7 +56,7 @@ def tune_all(indices, out_dir: Path) -> None:
     from biped_core.model import build_model
     from biped_core.poincare import linearize_orbit
     from bmi_tuner.algorithm import format_record
-    from bmi_tuner.biped import tune_biped
+    from bmi_tuner.biped import DEFAULT_MAX_ITER, tune_biped
     from bmi_tuner.intuitive import intuitive_starts
 
     starts = intuitive_starts()
@@ -82,7 +83,8 @@ def tune_all(indices, out_dir: Path) -> None:
             rec.update(status=res.result.status, rho_initial=res.rho_initial, rho_final=res.rho_final,
                        iterations=res.result.iterations, wall_s=res.wall_s, jacobian_s=res.jacobian_s,
                        message=res.result.message, bmi_statuses=[r.bmi_status for r in res.result.history],
-                       reached=bool(res.rho_final < RHO_OK))
+                       rho_history=[res.rho_initial] + [r.rho for r in res.result.history],
+                       max_iter=DEFAULT_MAX_ITER, reached=bool(res.rho_final < RHO_OK))
         (out_dir / f"{i:03d}.json").write_text(json.dumps(rec, indent=1) + "\n")
         rho = f"{rec.get('rho_initial', float('nan')):.4g} -> {rec.get('rho_final', float('nan')):.4g}"
         print(f"[{i:3d}] {rec['status']:>12s}  rho {rho}  {rec.get('iterations', 0)} it  {rec['wall_s']:.0f} s  {label}", flush=True)
@@ -97,8 +99,9 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
     for r in recs:
         print(f"{r['index']:3d} {r.get('rho_initial', float('nan')):8.4g} {r.get('rho_final', float('nan')):8.4g} "
               f"{r.get('iterations', 0):3d} {r['status']:>12s} {r['wall_s']:7.0f}  {r['start']}")
+    within10 = [r for r in ok if r.get("iterations", 0) <= 10]
     print(f"\nfinished {len(recs)} of {total} starts ({len(recs) - len(tunable)} not tunable: singular decoupling matrix); "
-          f"rho < {RHO_OK:g} reached from {len(ok)} of {len(tunable)} tunable finished starts")
+          f"rho < {RHO_OK:g} reached from {len(ok)} of {len(tunable)} tunable finished starts ({len(within10)} in <= 10 iterations)")
     if len(walls):
         print(f"wall time per start: median {np.median(walls):.0f} s, max {walls.max():.0f} s, total {walls.sum():.0f} s "
               f"(shared 2-core machine, under load)")
@@ -107,7 +110,7 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
 
         doc = {"benchmark": "intuitive_starts", "meta": run_meta(command="python bench/intuitive_starts.py --report"), "commit": git_commit() or "unknown", "host": platform.node(), "cpus": os.cpu_count(),
                "load_avg_at_report": os.getloadavg(), "rho_ok": RHO_OK, "total_starts": total, "finished": len(recs),
-               "not_tunable": len(recs) - len(tunable), "reached": len(ok), "tunable_finished": len(tunable),
+               "not_tunable": len(recs) - len(tunable), "reached": len(ok), "reached_within_10": len(within10), "tunable_finished": len(tunable),
                "wall_s_median": float(np.median(walls)) if len(walls) else None,
                "wall_s_max": float(walls.max()) if len(walls) else None, "rows": recs,
                "commits_of_rows": sorted({r.get("commit", "unknown") for r in recs})}
@@ -121,9 +124,9 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
                  f"`{out_dir.relative_to(REPO) if out_dir.is_relative_to(REPO) else out_dir}` (code commit(s) "
                  f"{', '.join(c[:10] for c in sorted({r.get('commit', 'unknown') for r in recs}))}, host `{platform.node()}`, "
                  f"shared 2-core machine: wall times are under load). Defaults of `tune_biped` (target rho < {RHO_OK:g}, "
-                 "at most 10 outer iterations, no trust radius given).", "",
+                 f"at most {max((r.get('max_iter', 10) for r in recs), default=10)} outer iterations, no trust radius given).", "",
                  f"Finished {len(recs)} of {total} starts; rho < {RHO_OK:g} reached from **{len(ok)} of {len(tunable)}** tunable "
-                 f"finished starts ({len(recs) - len(tunable)} not tunable).", ""]
+                 f"finished starts ({len(recs) - len(tunable)} not tunable), {len(within10)} of them in <= 10 iterations.", ""]
         if len(walls):
             lines += [f"Wall time per start: median {np.median(walls):.0f} s, max {walls.max():.0f} s.", ""]
         lines += ["| # | rho(A(xi0)) | final rho | iterations | status | wall s | start |", "| --- | --- | --- | --- | --- | --- | --- |"]

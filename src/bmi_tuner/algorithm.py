@@ -139,9 +139,12 @@ _SOLVERS = {"CLARABEL": cp.CLARABEL, "SCS": cp.SCS}
 _STEP_STALLED = 1e-9
 #: The default mu_min = 1 - target^2 is capped so that a tiny target still leaves a usable floor.
 _MU_MIN_DEFAULT_CAP = 0.99
-#: Phase 0 runs while rho(A) >= max(target, _PHASE0_GOAL): it makes the linearization Schur (with
-#: this margin) before the first BMI; below it the BMI's own phases take over.
-_PHASE0_GOAL = 1.0 - 1e-3
+#: Phase 0 runs while rho(A) >= target and aims at ``target - _PHASE0_MARGIN * (1 - target)`` on the
+#: linearization (a margin for its error, scaled by the distance of the target from the stability
+#: boundary). Measured on the 100 intuitive starts of the biped: with the goal at the stability boundary
+#: (1 - 1e-3) instead, the BMIs that followed ended on local optima a few percent below the current
+#: rho, and 37 of 100 starts reached rho < 0.5 in 10 iterations.
+_PHASE0_MARGIN = 0.02
 #: Eigendecomposition budget of phase 0 per outer iteration (each costs O(n^3 + p n^2)).
 _PHASE0_MAX_EVALS = 3000
 #: Outer line search on the TRUE Jacobian: a step that does not lower rho(A(xi)) is retried at these
@@ -375,8 +378,9 @@ def tune(
         convex solve (phase, solver status and time, accepted step length, mu, trust radii).
     phase0 : bool
         Run phase 0 (:mod:`bmi_tuner.start`: BFGS on ``rho(A_hat(dxi))`` with exact eigenvalue
-        gradients) before a BMI whenever ``rho(A(xi)) >= max(target, 0.999)``. False: the BMI alone,
-        as in the paper.
+        gradients) before every BMI while ``rho(A(xi)) >= target``, aiming a little below the target
+        on the linearization; when its step and the BMI's differ, the one with the lower rho of the
+        true Jacobian is taken. False: the BMI alone, as in the paper.
     restarts : int, >= 0
         Perturbed restarts of phase 0 when a run ends with ``rho(A_hat) >= 1``.
     seed : int, >= 0
@@ -622,9 +626,9 @@ class _Outer:
         return F if all(np.all(np.isfinite(Fj)) for Fj in F) else None
 
     def phase0(self, S, bmi_deadline):
-        """Phase 0 (:mod:`bmi_tuner.start`) when the linearization is not yet Schur with margin."""
+        """Phase 0 (:mod:`bmi_tuner.start`) while rho(A) is above the target: lower rho(A_hat) to just below it."""
         o = self.o
-        goal = max(o["target"], _PHASE0_GOAL)
+        goal = o["target"] - _PHASE0_MARGIN * (1.0 - o["target"])
         if not o["phase0"] or self.rho < goal:
             return None
         deadline = min((t for t in (bmi_deadline, self.deadline) if t is not None), default=None)
@@ -632,7 +636,7 @@ class _Outer:
                             radius=self.radius, restarts=o["restarts"], max_evals=_PHASE0_MAX_EVALS,
                             deadline=deadline, seed=o["seed"] + len(self.history))
 
-    def line_search(self, dxi, it, rho_pred=-math.inf):
+    def line_search(self, dxi, it, rho_pred=-math.inf, *, F_first=None):
         """Outer acceptance on the TRUE Jacobian: the first of dxi, dxi/2, dxi/4 that lowers rho(A(xi)).
 
         Returns ``(t, F_new, rho_new)``; ``t = 0`` if none did (F_new None if an evaluation was not
@@ -642,7 +646,10 @@ class _Outer:
         """
         norm = float(np.linalg.norm(dxi))
         for t in (1.0,) + _OUTER_BACKTRACK:
-            F_new = self.evaluate(self.xi + t * dxi, f"xi at iteration {it + 1}")
+            if t == 1.0 and F_first is not None:
+                F_new = F_first  # already evaluated by the caller
+            else:
+                F_new = self.evaluate(self.xi + t * dxi, f"xi at iteration {it + 1}")
             if F_new is None:
                 return t, None, math.nan
             rho_new = spectral_radius(product(F_new))
@@ -657,6 +664,19 @@ class _Outer:
             self.radius = _OUTER_REJECT_SHRINK * norm
             self.step_scale = None if self.step_scale is None else min(self.step_scale, self.radius)
         return 0.0, None, self.rho
+
+
+def _better_step(run, it, d_bmi, d_p0):
+    """The BMI's step or phase 0's, whichever gives the lower rho of the TRUE Jacobian at full length.
+
+    Returns ``(F, d)``: the factors at ``xi + d`` (None if not finite there) and the chosen step
+    (the object ``d_p0`` itself when phase 0's step wins, so the caller can tell).
+    """
+    where = f"xi at iteration {it + 1}"
+    F_b, F_p = run.evaluate(run.xi + d_bmi, where), run.evaluate(run.xi + d_p0, where)
+    r_b = math.inf if F_b is None else spectral_radius(product(F_b))
+    r_p = math.inf if F_p is None else spectral_radius(product(F_p))
+    return (F_p, d_p0) if r_p < r_b else (F_b, d_bmi)
 
 
 def _phase0_reached(run, S, p0, it, t_bmi, rho_start):
@@ -791,7 +811,15 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             # rho for a shorter step): take phase 0's step.
             res.dxi, res.status = d0, st.PHASE0_STEP
             rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
-        t, F_new, rho_new = run.line_search(res.dxi, it, rho_hat)
+        F_first = None
+        if p0 is not None and p0.rho < rho_hat:
+            # Phase 0 reached a lower radius of the linearization than the BMI (whose objective also
+            # pays for the step length): the two steps are compared on the TRUE Jacobian.
+            F_first, d_first = _better_step(run, it, res.dxi, d0)
+            if d_first is d0:
+                res.dxi, res.status = d0, st.PHASE0_STEP
+                rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
+        t, F_new, rho_new = run.line_search(res.dxi, it, rho_hat, F_first=F_first)
         if t > 0 and F_new is None:
             run.add(record(math.nan, t))
             return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values")

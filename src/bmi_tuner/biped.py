@@ -41,6 +41,9 @@ from .algorithm import TuneResult, tune, tune_product
 DEFAULT_TRUST_RADIUS = None
 #: Bound on cond(W). With 1e4 the certificate saturates before rho < 1 (measured), 1e6 does not.
 DEFAULT_KAPPA = 1e6
+#: Outer iterations of :func:`tune_biped` and ``bmi-tune``: the nominal start needs 3; starts a hundred
+#: times more unstable (bench/intuitive_starts.py) lower rho by a factor 2-3 per iteration and need 10-20.
+DEFAULT_MAX_ITER = 30
 
 
 @dataclass
@@ -172,7 +175,7 @@ def tune_biped(
     k1: float = DEFAULT_K1,
     method: str = "paper",
     w: float = 1.0,
-    max_iter: int = 10,
+    max_iter: int = DEFAULT_MAX_ITER,
     target: float = 0.5,
     progress=None,
     verbose: bool | int = False,

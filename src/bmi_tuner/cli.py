@@ -24,7 +24,7 @@ import numpy as np
 from biped_core.cli_text import STDOUT, add_json_argument, plain
 from biped_core.gains import DEFAULT_K0, DEFAULT_K1
 
-from .biped import DEFAULT_TRUST_RADIUS
+from .biped import DEFAULT_MAX_ITER, DEFAULT_TRUST_RADIUS
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
@@ -33,7 +33,7 @@ DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bmi-tune", description=plain(__doc__.split("\n")[0]))
     p.add_argument("--w", type=float, default=1.0, help="weight of mu in the BMI objective (paper: 1)")
-    p.add_argument("--max-iter", type=int, default=10, help="outer iterations of the BMI algorithm")
+    p.add_argument("--max-iter", type=int, default=DEFAULT_MAX_ITER, help="outer iterations of the BMI algorithm (at most)")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
                    help="initial trust radius of each BMI, xi units (default: scale-free, from the first phase-0 step)")

@@ -40,6 +40,7 @@ def test_one_outer_iteration_matches_closed_form(a, ap, w):
         mu_min=1e-6,  # the paper's mu > 0 (the default floor 1 - target^2 would be active)
         inner_ftol=1e-9,
         max_inner=60,
+        phase0=False,  # the BMI's own step (phase 0 would jump to a = 0 on this affine problem)
     )
     assert res.status == "max_iter", res.message
     expected = closed_form(a, ap, w)
@@ -75,6 +76,7 @@ def test_iteration_converges_for_smooth_scalar_map():
         inner_ftol=1e-9,
         max_inner=60,
         max_iter=20,
+        phase0=False,  # Theorem 1 is about the BMI's update law
     )
     assert res.status == "converged", res.message
     assert abs(a_smooth(res.xi[0])) < 1e-3

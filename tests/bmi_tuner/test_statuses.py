@@ -132,7 +132,8 @@ def test_kappa_bound_is_named_and_the_certificate_keeps_the_bound():
 
     prob = planted_sof(6, ((1, 3), (1, 3)), rho0=1.5, seed=0)
     kappa = 5.0
-    res = tune(prob.jacobian, prob.sensitivity, prob.xi0, kappa=kappa, target=0.5, max_iter=6)
+    # phase0=False: the BMI alone (phase 0 solves this affine problem on the linearization, no BMI).
+    res = tune(prob.jacobian, prob.sensitivity, prob.xi0, kappa=kappa, target=0.5, max_iter=6, phase0=False)
     assert KAPPA_BOUND in BMI_STATUSES
     assert any(r.bmi_status == KAPPA_BOUND for r in res.history)
     assert res.status == "converged", res.message
