@@ -42,7 +42,7 @@ from biped_bag.cdr import ClockWriter
 from biped_ros import conversions as C
 from biped_ros.conversions import MessageError, effort_command_from_msg
 from biped_ros.markers import RobotMarkers
-from biped_ros.pinned import OWED_POLL, PinnedInputs
+from biped_ros.pinned import PinnedInputs
 from biped_ros.read_only_parameters import declare_read_only
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
 from biped_ros.stamps import ns_from_stamp, seconds
@@ -93,7 +93,7 @@ class BipedSimNode(Node):
         )  # fmt: skip
         self.inputs = PinnedInputs(self, [T.COMMAND_TOPIC[sub.name] for sub in SUBSYSTEMS], self._on_input, allow_sole=False,
                                    expected={t.name: t.publisher for t in T.COMMAND_TOPIC.values()}, best_effort=s.best_effort_commands)  # fmt: skip
-        self._command_subs = self.inputs.wakeups
+        self._command_subs = self.inputs.readers
         self.rejected = 0
 
     @property
@@ -169,8 +169,8 @@ class BipedSimNode(Node):
     def run(self, executor) -> RunSummary:
         """Wait for the graph, run the ticks until done; return the summary. Raises StartupTimeout, LockstepTimeout."""
 
-        def spin_once(timeout):  # samples a wake-up missed (see biped_ros.pinned) are polled for at once
-            executor.spin_once(timeout_sec=OWED_POLL if self.inputs.poll() else timeout)
+        def spin_once(timeout):
+            executor.spin_once(timeout_sec=timeout)
             self.inputs.heartbeat()
             if not rclpy.ok(context=self.context):
                 raise KeyboardInterrupt
