@@ -17,12 +17,16 @@ Each lockstep run is followed by a run of the empty-transport floor (``bench/ben
 processes, topics, QoS and executor, no work) of as many ticks, and the ratio of the two (wall s per sim
 s) is printed per pair and as the median: the load of the machine hits both alike, so the ratio is what
 the per-tick work outside the transport costs (``--no-floor`` skips it). ``--pinned-floor`` pairs each
-run with the floor with the nodes' pinned inputs too (two readers per input topic: a transport cost of
-the nodes that the plain floor does not have). Each process's CPU time per tick (all its threads) is
+run with the floor with the nodes' pinned inputs too (one reader per input topic taken with its writer's GID: a transport cost of
+the nodes that the plain floor may not have). Each process's CPU time per tick (all its threads) is
 printed as well: the work per tick whatever the load, which on the shared machine moves the wall figures
 by the minute.
 
+``--profile DIR`` instead runs once with every node under ``cProfile`` and prints each node's functions
+by their own time (the per-tick Python work, with the profiler's overhead on every call).
+
 Usage: ``python bench/bench_lockstep.py [--runs 2] [--steps 4] [--period 0.001] [--no-floor] [--pinned-floor] [--json FILE]``
+``[--profile DIR [--profile-top 30]]``
 (after ``source ros2_ws/bootstrap.sh``). Figures depend on the load of the machine: the load average is
 printed first.
 """
@@ -50,8 +54,9 @@ PERTURB[COORDINATE_NAMES.index("torso_roll")] = -2.0
 STEPS = 4
 
 
-def run_graph(mode: str, period: float, workdir: str, sim_params: tuple[str, ...] = (), steps: int = STEPS) -> dict:
-    """Start the three nodes, wait for the simulator, return its summary and the controllers' stats."""
+def run_graph(mode: str, period: float, workdir: str, sim_params: tuple[str, ...] = (), steps: int = STEPS, profile: str | None = None) -> dict:
+    """Start the three nodes, wait for the simulator, return its summary and the controllers' stats;
+    ``profile``: run each node under ``cProfile`` and write ``DIR/<node>.prof``."""
     from biped_ros.launcher import ProcessGroup
     from biped_ros.run_walking import NODE_MODULES
     from biped_ros.summary import RunSummary
@@ -60,18 +65,21 @@ def run_graph(mode: str, period: float, workdir: str, sim_params: tuple[str, ...
     env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(10, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     summary = os.path.join(workdir, f"{mode}-summary.json")
     stats = {n: os.path.join(workdir, f"{mode}-{n}.json") for n in (HUMAN_NODE, PROSTHESIS_NODE)}
+    def python(name):
+        return [sys.executable, "-m", "cProfile", "-o", os.path.join(profile, f"{name}.prof")] if profile else [sys.executable]
+
     with ProcessGroup(env, grace=3.0) as group:
         for name in (HUMAN_NODE, PROSTHESIS_NODE):
             group.start(
                 name,
-                [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", TUNED,
+                [*python(name), "-m", NODE_MODULES[name], "--ros-args", "--params-file", TUNED,
                  "-p", f"stats_file:={stats[name]}", "-p", f"control_period:={period!r}"],
                 log_path=os.path.join(workdir, f"{mode}-{name}.log"),
             )
         sim = group.start(
             SIM_NODE,
             [
-                sys.executable, "-m", NODE_MODULES[SIM_NODE], "--ros-args",
+                *python(SIM_NODE), "-m", NODE_MODULES[SIM_NODE], "--ros-args",
                 "-p", f"mode:={mode}", "-p", f"steps:={steps}", "-p", f"control_period:={period!r}",
                 "-p", "perturb_deg_s:=[" + ", ".join(repr(float(v)) for v in PERTURB) + "]",
                 "-p", f"summary_file:={summary}",
@@ -161,6 +169,21 @@ def floor_run(ticks: int, tmp: str, pinned: bool = False) -> tuple[float, float]
     return res["wall_s"] / (res["ticks"] * floor.PERIOD_NS * 1e-9), res["sim_cpu_s"] / res["ticks"] * 1e3
 
 
+def profile_run(args) -> None:
+    """One lockstep run with every node under ``cProfile``; prints each node's functions by own time."""
+    import pstats
+
+    os.makedirs(args.profile, exist_ok=True)
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}; cores: {os.cpu_count()}")
+    with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:
+        s = run_graph("lockstep", args.period, tmp, steps=args.steps, profile=args.profile)["summary"]
+    print(f"{s.ticks} ticks ({s.status}) under cProfile: {s.wall_per_sim:.2f} wall s per sim s (the profiler's own cost included)")
+    for name in sorted(os.listdir(args.profile)):
+        if name.endswith(".prof"):
+            print(f"\n== {name[:-5]}: own time (tottime), top {args.profile_top}")
+            pstats.Stats(os.path.join(args.profile, name)).sort_stats("tottime").print_stats(args.profile_top)
+
+
 def ms(stats: dict, key: str) -> str:
     return f"{stats[key] * 1e3:.3f}"
 
@@ -179,7 +202,12 @@ def main() -> None:
     ap.add_argument("--pinned-floor", action="store_true",
                     help="also pair each lockstep run with the floor run with the nodes' pinned inputs (what pinning costs the transport)")
     ap.add_argument("--json", metavar="FILE", help="write the lockstep and floor figures (with the commit and the load) to FILE")
+    ap.add_argument("--profile", metavar="DIR", help="only one lockstep run with each node under cProfile (DIR/<node>.prof); prints the top functions")
+    ap.add_argument("--profile-top", type=int, default=30, help="functions printed per node with --profile (30)")
     args = ap.parse_args()
+    if args.profile:
+        profile_run(args)
+        return
     if args.markers_ab:
         markers_ab(args)
         return
