@@ -7,6 +7,10 @@ both answers are in. Every input is a raw subscription read by the fast CDR deco
 The controllers answer with their writers' bytes too. ``--messages`` alternates with runs where every
 process publishes rclpy messages (what the nodes did before the writers).
 
+With an executor, each process loops as the nodes do (:func:`biped_ros.spin.spin_for`): the simulator
+publishes tick k+1 from the callback of the last answer to tick k and its loop only waits for the end,
+the controllers answer from their callbacks.
+
 Prints the wall seconds per simulated second at 1 kHz of this empty round trip (the best a lockstep run
 on this machine can do with this transport and executor), and the same with the simulator's compute per
 tick replaced by a busy wait of ``--sim-work-us`` (to see how the simulator's own work adds to it).
@@ -143,6 +147,8 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
     def on_command(name):
         def cb(msg):
             answers[name] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if stepper:
+                stepper["on_answer"]()
 
         return cb
 
@@ -164,6 +170,7 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
 
         def spin(timeout):
             ex.spin_once(timeout_sec=timeout)
+    stepper = {}  # events/single: the next tick goes out from the callback of the last answer, as the simulator node does
     sensor = {t.name for n in T.CONTROLLER_NODES for t in T.sensor_topics(n)}
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -195,19 +202,46 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
         if k % MARKER_EVERY == 0:
             pubs[T.BIPED_MARKERS.name].publish(markers)
 
-    wall0, cpu0 = time.perf_counter(), time.process_time()
-    for k in range(ticks):
+    def work_and_publish(k):
         if work_s:
             t_end = time.perf_counter() + work_s
             while time.perf_counter() < t_end:
                 pass
         publish(k)
-        ns = k * PERIOD_NS
-        t_wait = time.monotonic() + 5.0
-        while not all(answers.get(t.name) == ns for t in T.COMMAND_TOPIC.values()):
-            spin(0.05)
-            if time.monotonic() > t_wait:
-                raise SystemExit(f"floor sim: no answers to tick {k}")
+
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    if ex is not None:  # the simulator node's loop: the ticks run in the callbacks, the loop waits for the end
+        from rclpy.task import Future
+
+        from biped_ros.spin import spin_for
+
+        done, tick, progress = Future(), [0], [time.monotonic()]
+
+        def on_answer():
+            ns = tick[0] * PERIOD_NS
+            if all(answers.get(t.name) == ns for t in T.COMMAND_TOPIC.values()):
+                tick[0] += 1
+                progress[0] = time.monotonic()
+                if tick[0] == ticks:
+                    done.set_result(True)
+                else:
+                    work_and_publish(tick[0])
+
+        stepper["on_answer"] = on_answer
+        work_and_publish(0)
+        while not done.done():
+            spin_for(ex, 0.05, done)
+            if time.monotonic() - progress[0] > 5.0:
+                raise SystemExit(f"floor sim: no answers to tick {tick[0]}")
+    else:
+        for k in range(ticks):
+            work_and_publish(k)
+            ns = k * PERIOD_NS
+            t_wait = time.monotonic() + 5.0
+            while not all(answers.get(t.name) == ns for t in T.COMMAND_TOPIC.values()):
+                spin(0.05)
+                if time.monotonic() > t_wait:
+                    raise SystemExit(f"floor sim: no answers to tick {k}")
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     with open(out, "w") as fh:
         json.dump({"ticks": ticks, "wall_s": wall, "sim_cpu_s": cpu}, fh)
@@ -264,9 +298,10 @@ def run_controller(name: str, pinned: bool = False, style: str = "events", raw: 
         spin = _waiter(node, sync.subscriptions)
     else:
         ex.add_node(node)
+        from biped_ros.spin import spin_for
 
-        def spin(timeout):
-            ex.spin_once(timeout_sec=timeout)
+        def spin(timeout):  # the controller nodes' loop (biped_ros.spin.run_node)
+            spin_for(ex, timeout)
     while rclpy.ok() and not stop:
         spin(0.1)
     if out and cpu:

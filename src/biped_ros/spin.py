@@ -26,6 +26,26 @@ def make_executor(context=None):
         return SingleThreadedExecutor(context=context)
 
 
+def spin_for(executor, timeout: float, until=None) -> None:
+    """Process callbacks for ``timeout`` wall s, or until the rclpy future ``until`` is done.
+
+    Unlike ``spin_once``, which returns after each callback (the caller's loop then runs once per
+    message, and once more per task the EventsExecutor runs after a waitable's callback), this stays
+    in the executor: a node whose work happens in its callbacks loops here only to check for its end.
+    """
+    global _NEVER
+    if until is None:
+        if _NEVER is None:
+            from rclpy.task import Future
+
+            _NEVER = Future()  # never done: spin for the whole timeout
+        until = _NEVER
+    executor.spin_until_future_complete(until, timeout_sec=timeout)
+
+
+_NEVER = None
+
+
 def spin_until_shutdown(executor, context=None, poll: float = 0.1) -> None:
     """Process callbacks until the context shuts down (Ctrl-C, SIGTERM or ``rclpy.shutdown``).
 
@@ -74,7 +94,7 @@ def run_node(make_node: Callable, args=None, *, on_exit: Callable | None = None)
         executor = make_executor()
         executor.add_node(node)
         while rclpy.ok() and not stop:
-            executor.spin_once(timeout_sec=0.1)
+            spin_for(executor, 0.1)
     except ParameterError as err:
         print(f"error: {err}", file=sys.stderr)
         code = EXIT_BAD_PARAMETERS

@@ -28,6 +28,7 @@ import time
 
 import rclpy
 from rclpy.node import Node
+from rclpy.task import Future
 
 from biped_core.errors import ParameterError
 from biped_core.layout import HUMAN, PROSTHESIS, SUBSYSTEMS, Stance
@@ -44,7 +45,7 @@ from biped_ros.conversions import MessageError, effort_command_from_msg
 from biped_ros.markers import RobotMarkers
 from biped_ros.pinned import PinnedInputs
 from biped_ros.read_only_parameters import declare_read_only
-from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
+from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor, spin_for
 from biped_ros.stamps import ns_from_stamp, seconds
 from biped_ros.summary import COMPLETED, FELL, INTERRUPTED, TIMEOUT, RunSummary, deviation_from
 from biped_ros import topics as T
@@ -95,6 +96,7 @@ class BipedSimNode(Node):
                                    expected={t.name: t.publisher for t in T.COMMAND_TOPIC.values()}, best_effort=s.best_effort_commands)  # fmt: skip
         self._command_subs = self.inputs.readers
         self.rejected = 0
+        self._ended = Future()  # done when a tick ends the run (the lockstep loop spins until then)
 
     @property
     def state(self) -> HybridState:
@@ -159,18 +161,19 @@ class BipedSimNode(Node):
         for rec in r.impacts:
             self.impacts.append({"index": int(rec.index), "stance": rec.stance.name.lower(), "t_impact": float(rec.t_impact), "x_plus": [float(v) for v in rec.x_plus]})
             self.get_logger().info(f"impact {rec.index} at t = {rec.t_impact:.4f} s ({rec.stance.name.lower()} stance ended)")
-        if r.fall_reason:
-            self.reason = r.fall_reason
-            return FELL
-        return COMPLETED if self.state.step_index >= self.steps else ""
+        self.reason = r.fall_reason or self.reason
+        status = FELL if r.fall_reason else COMPLETED if self.state.step_index >= self.steps else ""
+        if status:
+            self._ended.set_result(status)
+        return status
 
     # --- the run ----------------------------------------------------------------------------------
 
     def run(self, executor) -> RunSummary:
         """Wait for the graph, run the ticks until done; return the summary. Raises StartupTimeout, LockstepTimeout."""
 
-        def spin_once(timeout):
-            executor.spin_once(timeout_sec=timeout)
+        def spin_once(timeout, ticks=False):  # lockstep ticks run in the command callbacks: spin until the run ends
+            spin_for(executor, timeout, self._ended) if ticks else executor.spin_once(timeout_sec=timeout)
             self.inputs.heartbeat()
             if not rclpy.ok(context=self.context):
                 raise KeyboardInterrupt
@@ -183,7 +186,7 @@ class BipedSimNode(Node):
         self.get_logger().info(f"graph complete; running {self.mode} at {1 / self.dt:g} Hz for {self.steps} steps")
         wall0, cpu0 = time.monotonic(), time.process_time()
         try:
-            self.scheduler.run(spin_once)
+            self.scheduler.run((lambda t: spin_once(t, ticks=True)) if self.mode == "lockstep" else spin_once)
             self.cpu_per_tick = (time.process_time() - cpu0) / max(1, self.scheduler.tick)
             ns = self.scheduler.tick_ns
             self._pubs[T.BIPED_STATE.name].publish(C.state_to_cdr(self._writers[T.BIPED_STATE.name], self.state.x, self.state.stance, stamp_ns=ns))
