@@ -15,9 +15,8 @@ Prints the wall seconds per simulated second at 1 kHz of this empty round trip (
 on this machine can do with this transport and executor), and the same with the simulator's compute per
 tick replaced by a busy wait of ``--sim-work-us`` (to see how the simulator's own work adds to it).
 
-``--pinned`` alternates each variant with the nodes' pinned inputs (:mod:`biped_ros.pinned`: one reader
-per input topic taken through ``ctypes`` with its writer's GID, checked per message), to show what pinning
-costs the transport.
+``--pinned`` alternates each variant with the nodes' pinned inputs (:mod:`biped_ros.pinned`: a data and
+a wake-up reader per input topic, the GID checked per message), to show what pinning costs the transport.
 
 ``--executor`` runs the round trip with other ways of waiting for the messages, alternating: ``events``
 (:func:`biped_ros.spin.make_executor`, the nodes' executor, the default), ``single`` (rclpy's
@@ -152,18 +151,18 @@ def run_sim(ticks: int, work_us: float, out: str, pinned: bool = False, style: s
 
         return cb
 
-    if pinned:  # the simulator's pinned command inputs (biped_ros.pinned): one reader per topic, GID checked
+    if pinned:  # the simulator's pinned command inputs (biped_ros.pinned): two readers per topic, GID checked
         from biped_ros.pinned import PinnedInputs
 
         inputs = PinnedInputs(node, list(T.COMMAND_TOPIC.values()), lambda name, msg: on_command(name)(msg), allow_sole=False,
                               expected={t.name: t.publisher for t in T.COMMAND_TOPIC.values()})  # fmt: skip
-        subs = inputs.subs
+        subs = inputs.subs  # a sample a wake-up missed is taken again by a task of the executor (biped_ros.pinned)
     else:
         subs = [T.create_subscription(node, t, on_command(t.name), fast_decode=True) for t in T.COMMAND_TOPIC.values()]
     ex = _executor(style)
     if ex is None:  # waitset: this process waits on its command subscriptions itself
         if pinned:
-            raise SystemExit("floor sim: --pinned runs with an executor (the pinned readers are waitables of an executor)")
+            raise SystemExit("floor sim: --pinned runs with an executor (the wake-up readers are callbacks)")
         spin = _waiter(node, subs)
     else:
         ex.add_node(node)
@@ -289,12 +288,13 @@ def run_controller(name: str, pinned: bool = False, style: str = "events", raw: 
         sync = StampCollector([t.name for t in topics], on_tick)
         inputs = PinnedInputs(node, topics, lambda topic, msg: sync.add(topic, ns_from_stamp(msg.header.stamp), msg),
                               expected={t.name: t.publisher for t in topics}, allow_sole=True)  # fmt: skip
+        node.create_timer(0.01, inputs.poll)  # what the controller node's watchdog does: samples a wake-up missed
     else:
         sync = StampSync(node, T.sensor_topics(name), on_tick, fast_decode=True)
     ex = _executor(style)
     if ex is None:
         if pinned:
-            raise SystemExit("floor controller: --pinned runs with an executor (the pinned readers are waitables of an executor)")
+            raise SystemExit("floor controller: --pinned runs with an executor (the wake-up readers are callbacks)")
         spin = _waiter(node, sync.subscriptions)
     else:
         ex.add_node(node)

@@ -2,7 +2,7 @@
 
 Runs ``bench/bench_lockstep.py --lockstep-only`` (lockstep runs, each paired with a run of its own
 empty-transport floor) and ``bench/bench_tick.py --clock cpu`` of two checkouts in turn (and this checkout's ``bench/bench_pinned.py
---runs 1`` on the code of each: a reader's CPU per message, plain vs pinned), ``--rounds``
+--runs 1 --one-reader`` on the code of each: the CPU per message of a plain, a pinned and a one-reader input), ``--rounds``
 times (before, after, before, after, ...), so that the machine's load, which changes by the minute on
 the shared 2-core machine, hits both alike; each checkout runs its own nodes (``PYTHONPATH`` = its
 ``src``) and its own floor. Writes one JSON with every run and the medians per side.
@@ -75,7 +75,7 @@ def collect(workdir: str) -> dict:
         ticks = {k: float(np.median([t["p50_us"][k] for t in tick])) for k in tick[0]["p50_us"]} if tick else {}
         out["sides"][side] = {"code": {k: lock[0].get(k) for k in ("git_commit", "git_dirty")} if lock else {},
                               "runs": runs, "median": med, "tick_p50_us": ticks, "n_runs": len(runs)}  # fmt: skip
-        if per_msg:  # bench_pinned: a reader's process CPU per message, plain vs pinned, on this side's code
+        if per_msg:  # bench_pinned: the process CPU per message of each kind of input, on this side's code
             rows = {v: [x for d in per_msg for x in d["us_per_message"][v]] for v in per_msg[0]["us_per_message"]}
             out["sides"][side]["reader_us_per_message"] = {v: float(np.median(x)) for v, x in rows.items()}
             out["sides"][side]["reader_us_per_message"]["n_runs"] = len(rows["plain"])
@@ -118,7 +118,7 @@ def main() -> None:
                 _run(tree, "bench_lockstep.py", ["--runs", str(args.runs), "--lockstep-only", "--pinned-floor"],
                      os.path.join(workdir, f"lockstep_{side}_{r}.json"))
                 # this checkout's bench_pinned on each side's code: what a pinned input costs per message
-                _run(tree, "bench_pinned.py", ["--runs", "1"], os.path.join(workdir, f"pinned_{side}_{r}.json"), scripts=REPO)
+                _run(tree, "bench_pinned.py", ["--runs", "1", "--one-reader"], os.path.join(workdir, f"pinned_{side}_{r}.json"), scripts=REPO)
         for old in glob.glob(os.path.join(workdir, "tick_*.json")) if args.tick_only else []:
             os.remove(old)
         for r in range(1, args.rounds + 1):

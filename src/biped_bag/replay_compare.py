@@ -349,8 +349,8 @@ def compare(
                     executor.spin_once(timeout_sec=0.005)
                 return True
 
-            # a controller's pinned input is one reader (biped_ros.pinned), which must have matched
-            ready = lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()) and cmd_sub.get_publisher_count() >= 1  # noqa: E731
+            # >= 2: a controller's pinned input is two readers (biped_ros.pinned: data + wake-up), both must match
+            ready = lambda: all(p.get_subscription_count() >= 2 for p in pubs.values()) and cmd_sub.get_publisher_count() >= 1  # noqa: E731
             if not spin_until(ready, STARTUP_TIMEOUT):
                 raise CompareError(f"{node} did not come up within {STARTUP_TIMEOUT:g} s on ROS_DOMAIN_ID={domain}")
             client = AsyncParameterClient(driver, node)

@@ -226,7 +226,7 @@ class LocalControllerNode(Node):
         add = self.shell.sync.add
         self.inputs = PinnedInputs(self, topics, lambda topic, msg: add(topic, ns_from_stamp(msg.header.stamp), msg),
                                    expected={t.name: t.publisher for t in topics}, allow_sole=True, best_effort=self.best_effort_inputs)  # fmt: skip
-        self._subscriptions_in = self.inputs.readers
+        self._subscriptions_in = self.inputs.wakeups
         self._timer = self.create_timer(min(WATCHDOG_PERIOD, (self.input_timeout or 1.0) / 4), self._on_watchdog, clock=self._steady_clock())
         self.get_logger().info(
             f"{subsystem.name} controller ready: subscribes to {[t.name for t in topics]}, "
@@ -272,6 +272,7 @@ class LocalControllerNode(Node):
             self.get_logger().warning(message, throttle_duration_sec=1.0)
 
     def _on_watchdog(self) -> None:
+        self.inputs.poll()  # samples a wake-up missed (see biped_ros.pinned)
         self.shell.watchdog()
         self.diagnostics.heartbeat(self.shell.counters)
         self.inputs.heartbeat()

@@ -131,7 +131,7 @@ def wait_for_graph(
                 out[n] = [f"subscription to {t}" for t in sorted(lacking)]
         return out
 
-    def matched():  # by endpoints, not nodes: every reader the graph shows (a recorder's too) must have matched
+    def matched():  # by endpoints, not nodes: a pinned input is two readers of the node (biped_ros.pinned)
         if any(pub.get_subscription_count() < len(node.get_subscriptions_info_by_topic(name)) for name, pub in publishers.items()):
             return False
         return all(s.get_publisher_count() >= 1 for s in subscriptions)

@@ -1,17 +1,27 @@
 """Subscriptions that know who sent each message: the publisher GID that rclpy does not hand on.
 
 rclpy's message info (``source_timestamp``, sequence numbers) leaves out ``rmw_message_info_t.
-publisher_gid``, and the EventsExecutor takes the messages of its subscriptions in C++. So a
-:class:`PinnedSubscription` is ONE reader of the topic, made with rclpy's own binding but handed to the
-executor as a :class:`rclpy.waitable.Waitable` rather than as a subscription: the executor registers its
-new-message callback on the reader as it does for a subscription, and when a sample is there it calls
-the waitable's ``take_data``, which takes every sample the reader holds with
-``rcl_take_serialized_message`` (through ``ctypes`` on the ``librcl`` rclpy loaded), getting the bytes
-and the writer's GID, and hands each one on. A ``matched`` event handler on the same reader reports a
-publisher joining or leaving the topic (the graph event of :class:`biped_core.pinning.PublisherPins`).
+publisher_gid``, and the EventsExecutor takes messages in C++. So a :class:`PinnedSubscription` is two
+readers of the same topic and QoS in the node:
 
-Each message reaches the node once (one DDS reader, one history, one wake-up of the executor): the
-transport cost of a plain raw subscription plus the take through ``ctypes``.
+* a *data* reader made with rclpy's own binding but not given to the executor, from which
+  :meth:`PinnedSubscription.drain` takes every sample with ``rcl_take_serialized_message`` (through
+  ``ctypes`` on the ``librcl`` rclpy loaded), getting the bytes and the writer's GID;
+* a *wake-up* subscription (raw, its bytes unused) whose callback drains the data reader, and whose
+  ``matched`` event reports a publisher joining or leaving the topic (the graph event of
+  :class:`biped_core.pinning.PublisherPins`).
+
+Each sample arrives at both readers from the same receive thread; if the wake-up runs before the data
+reader has the sample, a task of the node's executor drains again, and again, until the sample is there
+(or :data:`OWED_GIVE_UP` passed: lost at the data reader), so that a node whose loop stays in the
+executor (:func:`biped_ros.spin.spin_for`) is not held up; the node's loop may also drain
+(:meth:`PinnedInputs.poll`): a sample is never left behind.
+
+One reader per topic instead (a ``rclpy.waitable.Waitable`` over the data reader, taken by the executor)
+was tried and measured: the EventsExecutor runs a task for every event of a waitable, and per message that
+costs more than the second reader (``docs/speed.md``). The data reader
+creates before the wake-up one, so Fast DDS, which serves a participant's readers in creation order,
+normally delivers to it first.
 """
 
 from __future__ import annotations
@@ -22,21 +32,24 @@ import sys
 import time
 from typing import Callable
 
-from rclpy.waitable import NumberOfEntities, Waitable
-
 from biped_core.layout import Topic
 
 from .topics import message_class, qos
 
 #: ``RCL_RET_OK``.
 _OK = 0
-#: Keep-last depth of the reader of a pinned input. A keyless topic's reader history is shared by all
+#: Wall s after which an owed sample is given up (it was lost at the data reader: best effort).
+OWED_GIVE_UP = 0.05
+#: Keep-last depth of both readers of a pinned input. A keyless topic's reader history is shared by all
 #: its writers, so a foreign writer at the tick rate that lags and then bursts (the rogue of the intrusion
 #: tests answers every /gait/phase it hears, up to its own backlog of 10) could push the pinned writer's
 #: sample of the current tick out of a depth-10 history before it is taken: the tick would never be
 #: answered (a 50-step default run with that rogue fell into a lockstep timeout at step 33 on the loaded
 #: machine). 50 keeps room for the pinned writer's samples behind several such bursts.
 PINNED_DEPTH = 50
+#: Wall s: the spin timeout of a node's loop while a sample is owed.
+OWED_POLL = 5e-4
+
 
 class _Alloc(ctypes.Structure):
     _fields_ = [(n, ctypes.c_void_p) for n in ("allocate", "deallocate", "reallocate", "zero_allocate", "state")]
@@ -82,11 +95,8 @@ def _rcl():
     return _LIB
 
 
-class PinnedSubscription(Waitable):
+class PinnedSubscription:
     """``callback(msg, gid)`` for every message of ``topic``, with the GID of its publisher.
-
-    A waitable of the node (:class:`rclpy.waitable.Waitable`, added by the constructor) holding one rcl
-    subscription; works with the EventsExecutor and rclpy's wait-set executors alike.
 
     Parameters
     ----------
@@ -99,31 +109,29 @@ class PinnedSubscription(Waitable):
     on_graph : callable, optional
         ``on_graph()`` when a publisher matches or unmatches (the ``matched`` event).
     best_effort : bool
+    clock : callable
+        Wall clock, s (for :data:`OWED_GIVE_UP`).
 
     Attributes
     ----------
-    topic_name : str
-        The reader's topic.
-    qos_profile : rclpy.qos.QoSProfile
-        The reader's QoS.
+    wakeup : rclpy Subscription
+        The executor's subscription (its ``get_publisher_count`` counts the matched publishers).
     """
 
     def __init__(self, node, topic: Topic, callback: Callable, decode: Callable, *, on_graph: Callable | None = None,
-                 best_effort: bool = False):  # fmt: skip
-        from rclpy.event_handler import EventHandler, QoSSubscriptionEventType
+                 best_effort: bool = False, clock: Callable[[], float] = time.monotonic):  # fmt: skip
+        from rclpy.event_handler import SubscriptionEventCallbacks
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         from rclpy.type_support import check_for_type_support
 
-        super().__init__(node.default_callback_group)
         self._rcl, cu = _rcl()
         cls = message_class(topic.msg_type)
         check_for_type_support(cls)
-        self.qos_profile = qos(PINNED_DEPTH, best_effort=best_effort)
+        profile = qos(PINNED_DEPTH, best_effort=best_effort)
         with node.handle:
-            self._data = _rclpy.Subscription(node.handle, cls, topic.name, self.qos_profile.get_c_qos_profile())
+            self._data = _rclpy.Subscription(node.handle, cls, topic.name, profile.get_c_qos_profile())
         with self._data:
             self._ptr = ctypes.c_void_p(self._data.pointer)
-            self.topic_name = self._data.get_topic_name()
         self._buf, self._info = _Bytes(), _Info()
         self._take_args = (self._ptr, ctypes.byref(self._buf), ctypes.byref(self._info), None)  # built once: a take per message
         self._gid = self._info.publisher_gid.data
@@ -131,64 +139,58 @@ class PinnedSubscription(Waitable):
         if cu.rcutils_uint8_array_init(ctypes.byref(self._buf), 1024, ctypes.byref(alloc)) != _OK:
             raise PinningUnavailable("cannot allocate the serialized-message buffer")
         self._cu = cu
-        self._callback, self._decode = callback, decode
+        self._callback, self._decode, self._clock, self._node = callback, decode, clock, node
         self.topic = topic
-        self._index = None
-        self._entities = NumberOfEntities(num_subs=1)
-        self._matched = None
-        if on_graph is not None:
-            self._matched = EventHandler(callback_group=node.default_callback_group, callback=lambda _info: on_graph(),
-                                         event_type=QoSSubscriptionEventType.RCL_SUBSCRIPTION_MATCHED, parent_impl=self._data)  # fmt: skip
-            node.add_waitable(self._matched)
-        node.add_waitable(self)
+        self._balance = 0  # wake-ups minus samples taken
+        self._owed_since = 0.0
+        events = SubscriptionEventCallbacks(matched=(lambda _info: on_graph())) if on_graph else None
+        self.wakeup = node.create_subscription(cls, topic.name, self._on_wakeup, profile, raw=True, event_callbacks=events)
 
     def get_publisher_count(self) -> int:
-        """Publishers matched by the reader."""
+        """Publishers matched by both readers (a sample reaches the data reader only once it matched)."""
         with self._data:
-            return self._data.get_publisher_count()
+            data = self._data.get_publisher_count()
+        return min(data, self.wakeup.get_publisher_count())
 
-    # --- the Waitable API (what the executor calls) -----------------------------------------------------
+    @property
+    def owed(self) -> int:
+        """Wake-ups whose sample the data reader did not hand on yet (0: nothing pending)."""
+        return max(0, self._balance)
 
-    def get_num_entities(self):
-        return self._entities
-
-    def add_to_wait_set(self, wait_set) -> None:
-        with self._data:
-            self._index = wait_set.add_subscription(self._data)
-
-    def is_ready(self, wait_set) -> bool:
-        return self._index is not None and wait_set.is_ready("subscription", self._index)
-
-    def take_data(self) -> None:
-        # the samples are handed on here, at once: the EventsExecutor runs ``execute`` as a task at its
-        # next turn, which would delay each message by one spin
+    def _on_wakeup(self, _raw) -> None:
+        self._balance += 1
+        if self._balance == 1:
+            self._owed_since = self._clock()
         self.drain()
+        if self._balance > 0:
+            self._retry_soon()
 
-    async def execute(self, _taken) -> None:
-        return None
+    def _retry_soon(self) -> None:
+        executor = self._node.executor
+        if executor is not None:
+            executor.create_task(self._retry)
 
-    def __enter__(self):
-        self._data.__enter__()
-
-    def __exit__(self, t, v, tb):
-        self._data.__exit__(t, v, tb)
-
-    # ----------------------------------------------------------------------------------------------------
+    def _retry(self) -> None:
+        """The owed sample is in flight to the data reader (served by the same receive thread): take it."""
+        self.drain()
+        if self._balance > 0:
+            self._retry_soon()
 
     def drain(self) -> int:
-        """Take every sample the reader holds and hand it on; returns how many."""
+        """Take every sample the data reader holds and hand it on; returns how many."""
         n = 0
         take, args, buf, gid = self._rcl.rcl_take_serialized_message, self._take_args, self._buf, self._gid
         while take(*args) == _OK:
             n += 1
             self._callback(self._decode(ctypes.string_at(buf.buffer, buf.buffer_length)), bytes(gid))
+        # negative: samples taken ahead of their own wake-ups (which will then find nothing)
+        self._balance -= n
+        if self._balance > 0 and self._clock() - self._owed_since > OWED_GIVE_UP:
+            self._balance = 0  # lost at the data reader (best effort): nothing will come
         return n
 
     def destroy(self, node) -> None:
-        node.remove_waitable(self)
-        if self._matched is not None:
-            node.remove_waitable(self._matched)
-            self._matched.destroy()
+        node.destroy_subscription(self.wakeup)
         self._data.destroy_when_not_in_use()
         self._cu.rcutils_uint8_array_fini(ctypes.byref(self._buf))
 
@@ -239,12 +241,12 @@ class PinnedInputs:
                     handler(name, msg)
 
             self.subs.append(PinnedSubscription(node, t, on_msg, decode, on_graph=lambda name=name: self.pins.update(name),
-                                                best_effort=best_effort))  # fmt: skip
+                                                best_effort=best_effort, clock=clock))  # fmt: skip
 
     @property
-    def readers(self) -> list:
-        """The input readers (:class:`PinnedSubscription`: ``topic_name``, ``qos_profile``, ``get_publisher_count``)."""
-        return list(self.subs)
+    def wakeups(self) -> list:
+        """The executor's subscriptions (for matching checks and QoS)."""
+        return [s.wakeup for s in self.subs]
 
     def _lookup(self, topic: str):
         return [(i.node_name, bytes(i.endpoint_gid)[:16]) for i in self._node.get_publishers_info_by_topic(topic)]
@@ -273,6 +275,15 @@ class PinnedInputs:
         """Pin every topic from the graph as it is now (the simulator: when the graph is complete)."""
         for t in self.pins.expected:
             self.pins.update(t)
+
+    def poll(self) -> bool:
+        """Hand on the samples the wake-ups missed (an empty take costs a few us); True while some are
+        still owed (the caller then polls again soon)."""
+        owed = False
+        for s in self.subs:
+            s.drain()
+            owed = owed or bool(s.owed)
+        return owed
 
     def heartbeat(self) -> None:
         self._reporter.heartbeat(self._values)

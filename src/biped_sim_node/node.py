@@ -43,7 +43,7 @@ from biped_bag.cdr import ClockWriter
 from biped_ros import conversions as C
 from biped_ros.conversions import MessageError, effort_command_from_msg
 from biped_ros.markers import RobotMarkers
-from biped_ros.pinned import PinnedInputs
+from biped_ros.pinned import OWED_POLL, PinnedInputs
 from biped_ros.read_only_parameters import declare_read_only
 from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor, spin_for
 from biped_ros.stamps import ns_from_stamp, seconds
@@ -94,7 +94,7 @@ class BipedSimNode(Node):
         )  # fmt: skip
         self.inputs = PinnedInputs(self, [T.COMMAND_TOPIC[sub.name] for sub in SUBSYSTEMS], self._on_input, allow_sole=False,
                                    expected={t.name: t.publisher for t in T.COMMAND_TOPIC.values()}, best_effort=s.best_effort_commands)  # fmt: skip
-        self._command_subs = self.inputs.readers
+        self._command_subs = self.inputs.wakeups
         self.rejected = 0
         self._ended = Future()  # done when a tick ends the run (the lockstep loop spins until then)
 
@@ -126,10 +126,8 @@ class BipedSimNode(Node):
             return
         stamp = ns_from_stamp(msg.header.stamp)
         if not self.scheduler.on_command(subsystem.name, stamp, u):
-            self.get_logger().warning(
-                f"{topic} stamped {stamp} ns, after the newest tick ({self.scheduler.tick_ns} ns): taken as the answer to the newest tick",
-                throttle_duration_sec=1.0,
-            )
+            self.get_logger().warning(f"{topic} stamped {stamp} ns, after the newest tick ({self.scheduler.tick_ns} ns): taken as the answer "
+                                      "to the newest tick", throttle_duration_sec=1.0)  # fmt: skip
 
     # --- ticks ------------------------------------------------------------------------------------
 
@@ -172,8 +170,9 @@ class BipedSimNode(Node):
     def run(self, executor) -> RunSummary:
         """Wait for the graph, run the ticks until done; return the summary. Raises StartupTimeout, LockstepTimeout."""
 
-        def spin_once(timeout, ticks=False):  # lockstep ticks run in the command callbacks: spin until the run ends
-            spin_for(executor, timeout, self._ended) if ticks else executor.spin_once(timeout_sec=timeout)
+        def spin_once(timeout, ticks=False):  # lockstep ticks run in the command callbacks: spin until the run ends;
+            # else samples a wake-up missed (see biped_ros.pinned) are polled for at once
+            spin_for(executor, timeout, self._ended) if ticks else executor.spin_once(timeout_sec=OWED_POLL if self.inputs.poll() else timeout)
             self.inputs.heartbeat()
             if not rclpy.ok(context=self.context):
                 raise KeyboardInterrupt

@@ -58,8 +58,8 @@ class Rig:
         self.executor.add_node(self.driver)
         self.client = AsyncParameterClient(self.driver, self.node.get_name())
         assert self.client.wait_for_services(timeout_sec=TIMEOUT)
-        # the reader of each pinned input (biped_ros.pinned) must have matched the driver
-        assert spin_until(self.executor, lambda: all(p.get_subscription_count() >= 1 for p in self.pubs.values()), TIMEOUT)
+        # both readers of each pinned input (biped_ros.pinned: data + wake-up) must have matched the driver
+        assert spin_until(self.executor, lambda: all(p.get_subscription_count() >= 2 for p in self.pubs.values()), TIMEOUT)
         self.tick_ns = 0
 
     def spin(self, seconds: float) -> None:
