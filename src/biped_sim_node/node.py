@@ -171,8 +171,8 @@ class BipedSimNode(Node):
         """Wait for the graph, run the ticks until done; return the summary. Raises StartupTimeout, LockstepTimeout."""
 
         def spin_once(timeout, ticks=False):  # lockstep ticks run in the command callbacks: spin until the run ends;
-            # else samples a wake-up missed (see biped_ros.pinned) are polled for at once
-            spin_for(executor, timeout, self._ended) if ticks else executor.spin_once(timeout_sec=OWED_POLL if self.inputs.poll() else timeout)
+            t = OWED_POLL if self.inputs.poll() else timeout  # samples a wake-up missed (see biped_ros.pinned) are polled for
+            spin_for(executor, t, self._ended) if ticks else executor.spin_once(timeout_sec=t)
             self.inputs.heartbeat()
             if not rclpy.ok(context=self.context):
                 raise KeyboardInterrupt
