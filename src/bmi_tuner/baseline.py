@@ -19,6 +19,7 @@ success), when the time budget is spent, or when scipy stops. The result has the
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -221,6 +222,13 @@ def minimize_spectral_abscissa(
                      abscissa_and_gradient, "alpha")
 
 
+def _scipy_minimize(method, fun, fun_grad, xi0, max_iter):
+    if method == "bfgs":
+        return so.minimize(fun_grad, xi0, jac=True, method="BFGS", options={"maxiter": max_iter, "gtol": 1e-10})
+    return so.minimize(fun, xi0, method="Nelder-Mead",
+                       options={"maxiter": max_iter, "maxfev": 10 * max_iter, "xatol": 1e-10, "fatol": 1e-12, "adaptive": True})
+
+
 def _minimize(jacobian, xi0, sensitivity, method, time_limit, target, max_iter, value, value_grad, name) -> BaselineResult:
     t0 = time.perf_counter()
     v.check_callable("jacobian", jacobian)
@@ -277,11 +285,11 @@ def _minimize(jacobian, xi0, sensitivity, method, time_limit, target, max_iter, 
         state["why"] = "converged"
     else:
         try:
-            if method == "bfgs":
-                res = so.minimize(fun_grad, xi0, jac=True, method="BFGS", options={"maxiter": max_iter, "gtol": 1e-10})
-            else:
-                res = so.minimize(fun, xi0, method="Nelder-Mead",
-                                  options={"maxiter": max_iter, "maxfev": 10 * max_iter, "xatol": 1e-10, "fatol": 1e-12, "adaptive": True})
+            # scipy's line search overflows (and warns) where the gradient of the spectral measure explodes
+            # near a defective eigenvalue; the result is still its best point, so the warnings are noise.
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                res = _scipy_minimize(method, fun, fun_grad, xi0, max_iter)
             scipy_msg = str(res.message)
             state["why"] = "max_iter" if res.nit >= max_iter else "stalled"
         except _Stop:
