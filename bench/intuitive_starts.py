@@ -7,12 +7,12 @@
 The starts come from :func:`bmi_tuner.intuitive.intuitive_starts` (the generator ``bench/handover.py``
 scans). Each start is tuned by :func:`bmi_tuner.biped.tune_biped` with its defaults (the paper's
 single Lyapunov matrix, target rho < 0.5, at most ``DEFAULT_MAX_ITER`` = 30 outer iterations, no
-hand-chosen trust radius)
-and its outcome written to ``--dir`` as one JSON file per start, so an interrupted run resumes where it
+hand-chosen trust radius; a start whose decoupling matrices are near-singular along the orbit is first
+moved to the nearest well-conditioned one, :mod:`bmi_tuner.conditioning`) and its outcome written to ``--dir`` as one JSON file per start, so an interrupted run resumes where it
 stopped (finished starts are skipped). ``--report`` aggregates the directory: a table (start, rho(A(xi0)),
 final rho, iterations, status, wall time) and how many reached rho < 0.5, with the time statistics,
-as a JSON document stamped with the commit and the machine. Starts whose decoupling matrix is singular
-along the orbit cannot be tuned at all (no controller exists) and are counted separately.
+as a JSON document stamped with the commit and the machine. Starts that raise while tuning (a
+decoupling matrix that is exactly singular and cannot be repaired) are counted separately.
 """
 
 from __future__ import annotations
@@ -77,13 +77,19 @@ def tune_all(indices, out_dir: Path) -> None:
         rec = {"index": i, "start": label, "commit": commit}
         try:
             res = tune_biped(lin, xi0, progress=lambda r: print("   ", format_record(r), flush=True))
+            if res.start_repair is not None and res.start_repair.repaired:
+                print("   ", res.start_repair.describe(), flush=True)
         except (ValueError, np.linalg.LinAlgError) as exc:  # singular decoupling matrix at xi0
             rec.update(status="not_tunable", reason=str(exc), wall_s=time.perf_counter() - t1)
         else:
             rec.update(status=res.result.status, rho_initial=res.rho_initial, rho_final=res.rho_final,
                        iterations=res.result.iterations, wall_s=res.wall_s, jacobian_s=res.jacobian_s,
                        message=res.result.message, bmi_statuses=[r.bmi_status for r in res.result.history],
-                       rho_history=[res.rho_initial] + [r.rho for r in res.result.history],
+                       rho_start=res.rho_start,
+                       start_repaired=[] if res.start_repair is None else [f"{a}/{b}" for a, b in res.start_repair.repaired],
+                       decoupling_condition_start=None if res.start_repair is None else
+                       max(res.start_repair.before.values()),
+                       rho_history=[res.rho_start] + [r.rho for r in res.result.history],
                        max_iter=DEFAULT_MAX_ITER, reached=bool(res.rho_final < RHO_OK))
         (out_dir / f"{i:03d}.json").write_text(json.dumps(rec, indent=1) + "\n")
         rho = f"{rec.get('rho_initial', float('nan')):.4g} -> {rec.get('rho_final', float('nan')):.4g}"
@@ -129,9 +135,15 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
                  f"finished starts ({len(recs) - len(tunable)} not tunable), {len(within10)} of them in <= 10 iterations.", ""]
         if len(walls):
             lines += [f"Wall time per start: median {np.median(walls):.0f} s, max {walls.max():.0f} s.", ""]
-        lines += ["| # | rho(A(xi0)) | final rho | iterations | status | wall s | start |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        lines += ["Max cond(D): the largest condition number of a decoupling matrix along the orbit at xi0; a start above "
+                  "100 is first moved to the nearest output matrices with cond <= 100 (`bmi_tuner.conditioning`), and "
+                  "'rho start' is rho(A) there.", "",
+                  "| # | rho(A(xi0)) | max cond(D) | rho start | final rho | iterations | status | wall s | start |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for r in recs:
-            lines.append(f"| {r['index']} | {r.get('rho_initial', float('nan')):.4g} | {r.get('rho_final', float('nan')):.4g} | "
+            cond = r.get("decoupling_condition_start")
+            lines.append(f"| {r['index']} | {r.get('rho_initial', float('nan')):.4g} | {'' if cond is None else f'{cond:.3g}'} | "
+                         f"{r.get('rho_start', r.get('rho_initial', float('nan'))):.4g} | {r.get('rho_final', float('nan')):.4g} | "
                          f"{r.get('iterations', 0)} | {r['status']} | {r['wall_s']:.0f} | {r['start']} |")
         Path(markdown_path).parent.mkdir(parents=True, exist_ok=True)
         Path(markdown_path).write_text("\n".join(lines) + "\n")

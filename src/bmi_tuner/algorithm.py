@@ -728,7 +728,7 @@ def _phase0_failed(run, S, p0, it, t_bmi, rho_start):
 
 def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
     """The outer iteration: phase 0, one BMI, the outer line search; see the module docstring."""
-    m, target, kappa, max_inner = o["m"], o["target"], o["kappa"], o["max_inner"]
+    target = o["target"]
     run = _Outer(factors_of, sens_of, xi, o, t_start)
     if run.rho < target:
         return run.finish(st.CONVERGED, f"rho(A(xi0)) = {run.rho:.6g} < target {target:g} already; nothing to do")

@@ -20,6 +20,7 @@ Two variants:
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -31,6 +32,7 @@ from biped_core.layout import MIRROR_X, Stance
 from biped_core.poincare import OrbitLinearization, jacobian
 
 from .algorithm import TuneResult, tune, tune_product
+from .conditioning import DEFAULT_MAX_CONDITION, condition_start
 
 
 #: Initial trust radius of each BMI in xi units: None, the tuner's scale-free default (the length of the
@@ -152,6 +154,11 @@ class BipedTuning:
         Part of it spent computing A and dA.
     output_degree : int
         Bezier degree of the output matrices (0: the paper's 78 parameters).
+    start_repair : StartRepair or None
+        :func:`bmi_tuner.conditioning.condition_start` applied to xi0 (None if it was turned off); the
+        BMI iteration starts from ``start_repair.xi``.
+    rho_start : float
+        rho(A) where the BMI iteration started (``rho_initial`` unless the start was repaired).
     """
 
     result: TuneResult
@@ -165,6 +172,8 @@ class BipedTuning:
     wall_s: float
     jacobian_s: float
     output_degree: int = 0
+    start_repair: object = None
+    rho_start: float = math.nan
 
 
 def tune_biped(
@@ -180,6 +189,7 @@ def tune_biped(
     progress=None,
     verbose: bool | int = False,
     output_degree: int = 0,
+    max_condition: float | None = DEFAULT_MAX_CONDITION,
     **tune_options,
 ) -> BipedTuning:
     """Run the iterative BMI on the biped from xi0 (default: :func:`biped_core.gains.initial_gains`).
@@ -194,6 +204,11 @@ def tune_biped(
     output_degree : int
         Bezier degree D of the output matrices in the phase; xi0 (default or given at a lower degree)
         is elevated to D, which leaves the law unchanged.
+    max_condition : float or None
+        Repair the start first (:func:`bmi_tuner.conditioning.condition_start`): every output matrix
+        whose decoupling matrix has a condition number above this somewhere on the orbit is moved to
+        the nearest one that has not (well-conditioned ones are untouched; the nominal start is). None:
+        start from xi0 as given.
     tune_options
         Passed to :func:`bmi_tuner.tune` / :func:`bmi_tuner.tune_product` (e.g. ``kappa``).
     """
@@ -204,16 +219,29 @@ def tune_biped(
     xi0 = xi_from_gains(*initial_gains(k0=k0, k1=k1)) if xi0 is None else np.asarray(xi0, dtype=float)
     xi0 = elevate_xi(xi0, degree)
     bj = BipedJacobian(lin, k0, k1)
-    rho0 = bj.spectral_radius(xi0)
+    try:
+        rho0 = bj.spectral_radius(xi0)
+    except (ValueError, np.linalg.LinAlgError):  # a singular decoupling matrix at xi0: no law there at all
+        if max_condition is None:
+            raise
+        rho0 = math.inf
+    repair = None
+    xi_start = xi0
+    if max_condition is not None:
+        repair = condition_start(lin, xi0, max_condition)
+        xi_start = repair.xi
+        if repair.repaired and verbose:
+            print(f"[bmi] {repair.describe()}", flush=True)
+    rho_start = rho0 if xi_start is xi0 or not repair.repaired else bj.spectral_radius(xi_start)
     # bmi_time_limit=None: a wall-time cap would make the iterates depend on the machine's load; each
     # BMI is still bounded by max_inner SDPs (30), ~0.5-4 s here.
     opts = dict(w=w, max_iter=max_iter, target=target, progress=progress, verbose=verbose,
                 trust_radius=DEFAULT_TRUST_RADIUS, kappa=DEFAULT_KAPPA, bmi_time_limit=None)
     opts.update(tune_options)
     if method == "paper":
-        res = tune(bj.A, bj.dA, xi0, **opts)
+        res = tune(bj.A, bj.dA, xi_start, **opts)
     else:
-        res = tune_product(bj.factors, bj.factor_sensitivities, xi0, **opts)
+        res = tune_product(bj.factors, bj.factor_sensitivities, xi_start, **opts)
     hum, pro = gains_from_xi(res.xi, k0=k0, k1=k1)
     return BipedTuning(
         result=res,
@@ -227,6 +255,8 @@ def tune_biped(
         wall_s=time.perf_counter() - t0,
         jacobian_s=bj.seconds,
         output_degree=degree,
+        start_repair=repair,
+        rho_start=rho_start,
     )
 
 

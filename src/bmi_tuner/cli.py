@@ -25,6 +25,7 @@ from biped_core.cli_text import STDOUT, add_json_argument, plain
 from biped_core.gains import DEFAULT_K0, DEFAULT_K1
 
 from .biped import DEFAULT_MAX_ITER, DEFAULT_TRUST_RADIUS
+from .conditioning import DEFAULT_MAX_CONDITION
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO / "ros2_ws" / "config" / "tuned.yaml"
@@ -34,6 +35,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bmi-tune", description=plain(__doc__.split("\n")[0]))
     p.add_argument("--w", type=float, default=1.0, help="weight of mu in the BMI objective (paper: 1)")
     p.add_argument("--max-iter", type=int, default=DEFAULT_MAX_ITER, help="outer iterations of the BMI algorithm (at most)")
+    p.add_argument("--no-start-repair", action="store_true",
+                   help="start from the given output matrices even where a decoupling matrix is near-singular "
+                        f"(default: move those to the nearest with cond <= {DEFAULT_MAX_CONDITION:g} along the orbit, "
+                        "see bmi_tuner.conditioning)")
     p.add_argument("--target", type=float, default=0.5, help="stop when rho(A) < target (default 0.5)")
     p.add_argument("--trust-radius", type=float, default=DEFAULT_TRUST_RADIUS,
                    help="initial trust radius of each BMI, xi units (default: scale-free, from the first phase-0 step)")
@@ -112,9 +117,12 @@ def main(argv=None) -> int:
     xi0 = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
     tuning = tune_biped(lin, xi0, k0=args.k0, k1=args.k1, method=args.method, w=args.w, max_iter=args.max_iter,
                         trust_radius=args.trust_radius, output_degree=args.output_degree,
-                        target=args.target, progress=lambda r: print(format_record(r), flush=True))
+                        target=args.target, max_condition=None if args.no_start_repair else DEFAULT_MAX_CONDITION,
+                        progress=lambda r: print(format_record(r), flush=True))
     xi0 = tuning.xi0  # elevated to the output degree
     res = tuning.result
+    if tuning.start_repair is not None and tuning.start_repair.repaired:
+        print(tuning.start_repair.describe())
     print(f"BMI ({args.method}): {res.status}: {res.message}")
     print(f"rho {tuning.rho_initial:.4f} -> {tuning.rho_final:.4f} in {res.iterations} iterations, "
           f"{tuning.wall_s:.1f} s (A and dA: {tuning.jacobian_s:.1f} s)")
@@ -138,6 +146,10 @@ def main(argv=None) -> int:
         "gait": str(gait_path),
         "subject": subject.as_dict(),
         "rho_initial": tuning.rho_initial,
+        "rho_start": tuning.rho_start,
+        "decoupling_condition_start": None if tuning.start_repair is None else
+        {f"{sub}/{stance}": c for (sub, stance), c in tuning.start_repair.before.items()},
+        "start_repaired": [] if tuning.start_repair is None else [f"{sub}/{stance}" for sub, stance in tuning.start_repair.repaired],
         "rho_final": tuning.rho_final,
         "status": res.status,
         "message": res.message,

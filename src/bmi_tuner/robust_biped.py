@@ -139,22 +139,10 @@ MAX_DECOUPLING_CONDITION = 65.0
 
 
 def decoupling_condition(lin, xi, n_theta: int = 101) -> dict:
-    """{(subsystem, stance): max_theta cond(L_i Gamma_i(theta))} for xi (78,)."""
-    from biped_core.layout import Stance
-    from biped_core.poincare import SUBSYSTEMS, split_xi
+    """{(subsystem, stance): max_theta cond(L_i Gamma_i(theta))} for xi (:func:`bmi_tuner.conditioning.decoupling_conditions`)."""
+    from .conditioning import decoupling_conditions
 
-    Ls = split_xi(xi)
-    out = {}
-    for stance in (Stance.RIGHT, Stance.LEFT):
-        pf = lin.gait.phases[stance]
-        for sub in SUBSYSTEMS:
-            L = Ls[(sub.name, stance)]
-            worst = 0.0
-            for th in np.linspace(pf.theta_start, pf.theta_end, n_theta):
-                sv = np.linalg.svd(L @ lin.decoupling.gamma(sub, stance, th), compute_uv=False)
-                worst = max(worst, np.inf if sv[-1] == 0 else sv[0] / sv[-1])
-            out[(sub.name, stance.name.lower())] = float(worst)
-    return out
+    return decoupling_conditions(lin, xi, n_theta)
 
 
 @dataclass(frozen=True)
