@@ -118,7 +118,10 @@ def report(out_dir: Path, total: int, json_path: str | None, markdown_path: str 
                "load_avg_at_report": os.getloadavg(), "rho_ok": RHO_OK, "total_starts": total, "finished": len(recs),
                "not_tunable": len(recs) - len(tunable), "reached": len(ok), "reached_within_10": len(within10), "tunable_finished": len(tunable),
                "wall_s_median": float(np.median(walls)) if len(walls) else None,
-               "wall_s_max": float(walls.max()) if len(walls) else None, "rows": recs,
+               "wall_s_max": float(walls.max()) if len(walls) else None,
+               "iterations_median": float(np.median([r.get("iterations", 0) for r in tunable])) if tunable else None,
+               "iterations_max": int(max((r.get("iterations", 0) for r in tunable), default=0)),
+               "repaired": sum(1 for r in tunable if r.get("start_repaired")), "rows": recs,
                "commits_of_rows": sorted({r.get("commit", "unknown") for r in recs})}
         path = Path(json_path)
         path.parent.mkdir(parents=True, exist_ok=True)
