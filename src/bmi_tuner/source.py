@@ -78,7 +78,7 @@ def tune_now(
     subject_file: str | Path | None = None,
     k0: float = DEFAULT_K0,
     k1: float = DEFAULT_K1,
-    max_iter: int = 10,
+    max_iter: int | None = None,
     target: float = 0.5,
     refine: bool = True,
     refine_time: float = 400.0,
@@ -104,7 +104,7 @@ def tune_now(
     from biped_core.poincare import jacobian, linearize_orbit
 
     from .algorithm import format_record
-    from .biped import refine_biped, tune_biped
+    from .biped import DEFAULT_MAX_ITER, refine_biped, tune_biped
 
     t0 = time.perf_counter()
     say = progress or (lambda _line: None)
@@ -115,7 +115,7 @@ def tune_now(
     check_subject_match(gait.subject, subject, what="the tuner's subject_file")
     lin = linearize_orbit(build_model(subject), gait)
     say(f"orbit linearization: {lin.build_s:.1f} s")
-    tuning = tune_biped(lin, k0=k0, k1=k1, max_iter=max_iter, target=target, progress=lambda r: say(format_record(r)))
+    tuning = tune_biped(lin, k0=k0, k1=k1, max_iter=DEFAULT_MAX_ITER if max_iter is None else max_iter, target=target, progress=lambda r: say(format_record(r)))
     res = tuning.result
     if res.status != "converged":
         raise TuningFailed(f"the BMI did not reach rho < {target:g}: {res.status}: {res.message}")

@@ -53,6 +53,7 @@ from biped_ros.spin import EXIT_BAD_PARAMETERS, EXIT_OK, make_executor
 from biped_ros.stamps import ns_from_stamp, seconds
 from biped_ros.topics import CONTROLLER_NODES, GAIT_PHASE, HUMAN_NODE, TUNER_NODE, TUNER_TOPICS, create_subscription
 
+from bmi_tuner.biped import DEFAULT_MAX_ITER
 from bmi_tuner.source import DEFAULT_TUNED_FILE, SOURCES, TuningFailed, load_cached, tune_now
 
 EXIT_REJECTED = 1
@@ -76,7 +77,7 @@ class BmiTunerNode(Node):
     ``gait_file`` (path; empty: the shipped gait; ``tune`` only), ``tune_after_steps`` (int >= 0, 0),
     ``targets`` (string array, the two controllers), ``service_timeout`` (s, 30), ``call_timeout``
     (s per service call, 5), ``result_file`` (path, empty: none), ``exit_after_push`` (bool, true),
-    ``tune.k0`` (1/s^2, 900), ``tune.k1`` (1/s, 60), ``tune.max_iter`` (10), ``tune.target`` (0.5),
+    ``tune.k0`` (1/s^2, 900), ``tune.k1`` (1/s, 60), ``tune.max_iter`` (30), ``tune.target`` (0.5),
     ``tune.refine`` (bool, true), ``tune.refine_time`` (s, 400).
 
     Raises
@@ -147,7 +148,7 @@ class BmiTunerNode(Node):
             ("exit_after_push", True, "exit after the push (false: keep running until SIGINT/SIGTERM)"),
             ("tune.k0", DEFAULT_K0, "source tune: k0 of the output dynamics, 1/s^2 (not tuned)"),
             ("tune.k1", DEFAULT_K1, "source tune: k1 of the output dynamics, 1/s (not tuned)"),
-            ("tune.max_iter", 10, "source tune: outer iterations of the BMI algorithm"),
+            ("tune.max_iter", DEFAULT_MAX_ITER, "source tune: outer iterations of the BMI algorithm (at most)"),
             ("tune.target", 0.5, "source tune: stop when rho(A) < target"),
             ("tune.refine", True, "source tune: run the transient refinement after the BMI (an extension beyond the paper)"),
             ("tune.refine_time", 400.0, "source tune: time budget of the refinement, s"),

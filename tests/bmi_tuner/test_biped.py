@@ -35,7 +35,7 @@ def test_two_bmi_iterations_lower_rho(orbit_lin):
     res = tune_biped(orbit_lin, max_iter=2, target=0.5)
     assert res.rho_initial > 3
     assert res.result.iterations == 2
-    assert res.rho_final < 0.5 * res.rho_initial  # 3.888 -> 0.954 -> 0.823 (phase 0, then the BMI)
+    assert res.rho_final < 0.5 * res.rho_initial  # 3.888 -> 2.05 -> 1.11 (phase 0 to the target, then the BMI)
     rhos = [r.rho for r in res.result.history]
     assert rhos[-1] < rhos[0]
     assert res.result.status == "max_iter"  # honest status: the target was not reached in 2 iterations
