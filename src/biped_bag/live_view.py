@@ -20,7 +20,11 @@ subscribed to that channel (the server listener's ``on_subscribe`` / ``on_unsubs
 also calls for a client that disconnects; the recorder polls :meth:`FoxgloveSink.wanted` every
 ``--poll-period``, so a subscription follows a client's within 0.1 s). An open server without a viewer
 therefore adds no reader to any topic of the graph, and a viewer of ``/biped/state`` only one reader on
-that topic. In sim-time mode ``/clock`` is also subscribed while a client watches a topic without a stamp
+that topic. At ``--max-rate R`` (100 Hz by default) the bridge samples: each viewed topic's reader keeps
+only its newest sample (depth 1) and is not waited on by the executor; a timer takes the newest sample
+of every reader R times a second (:attr:`biped_bag.recorder.RecorderOptions.sample_period`). A 1 kHz
+topic then costs the bridge 100 takes per second instead of 1,000 callbacks, the 900 others being
+overwritten inside DDS; ``--max-rate 0`` receives every message. In sim-time mode ``/clock`` is also subscribed while a client watches a topic without a stamp
 of its own (``/rosout``, ``/parameter_events``: their log time is the latest ``/clock``). No parameter
 snapshot (there is no bag to keep it in).
 """
@@ -172,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default=DEFAULT_HOST, help=f"interface to bind ({DEFAULT_HOST}; 0.0.0.0 serves other machines)")
     p.add_argument("--wall-time", action="store_true", help="stamp messages with their reception time instead of their sim time")
     p.add_argument("--max-rate", type=float, default=DEFAULT_MAX_RATE,
-                   help=f"at most this many messages per second (wall time) per topic to the viewers ({DEFAULT_MAX_RATE:g}; 0: every message)")
+                   help=f"sample each viewed topic at this rate, Hz of wall time: its newest message goes to the viewers, "
+                        f"the older ones never wake the bridge ({DEFAULT_MAX_RATE:g}; 0: every message, each by a callback)")
     p.add_argument("--nice", type=int, default=DEFAULT_NICE,
                    help=f"lower the bridge's CPU priority by this much (os.nice; {DEFAULT_NICE}): a viewer must not take "
                         "CPU from the control loop; 0 keeps the priority")
@@ -193,8 +198,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(["biped-live-view", *argv])[1:])
+    # --max-rate R > 0: sample each viewed topic at R Hz (its newest message; the others never reach Python);
+    # 0: every message, each by a callback.
+    sample_period = 1.0 / args.max_rate if args.max_rate > 0 and math.isfinite(args.max_rate) else 0.0
     options = RecorderOptions(poll_period=args.poll_period, parameter_snapshot=False, use_sim_time=not args.wall_time, depth=100,
-                              best_effort=True, on_demand=True)
+                              best_effort=True, on_demand=True, sample_period=sample_period)
     try:
         options.validate()
         if not 0 <= args.port <= 65535:
@@ -203,7 +211,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise BagArgumentError(f"--nice must be 0..19, got {args.nice}")
         if args.nice:
             os.nice(args.nice)
-        sink = FoxgloveSink(args.port, args.host, args.max_rate)
+        if not (math.isfinite(args.max_rate) and args.max_rate >= 0):
+            raise LiveViewError(f"--max-rate must be a finite number >= 0 Hz (0: every message), got {args.max_rate!r}")
+        # sampling already sends at most one message per channel and period: no second throttle in the sink
+        sink = FoxgloveSink(args.port, args.host, 0.0 if sample_period else args.max_rate)
     except (BagArgumentError, LiveViewError) as exc:
         print(f"biped-live-view: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
@@ -228,8 +239,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node is not None:
             node.stop()
         sink.close()
-        print(f"[foxglove_bridge] stopped: {sink.messages} messages sent, {sink.throttled} above --max-rate not sent",
-              file=sys.stderr, flush=True)
+        how = (f"sampled at {args.max_rate:g} Hz (newer messages replace older ones in the reader)" if sample_period else
+               f"{sink.throttled} above --max-rate not sent")
+        print(f"[foxglove_bridge] stopped: {sink.messages} messages sent, {how}", file=sys.stderr, flush=True)
         if executor is not None:
             executor.shutdown()
         if node is not None:

@@ -53,6 +53,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 import re
 import sys
 import time
@@ -97,6 +98,11 @@ class RecorderOptions:
     #: while a client is subscribed to the channel); the topic is still added (``writer.add_topic``, the
     #: channel advertised) as soon as it has a publisher. Checked at every poll.
     on_demand: bool = False
+    #: s; > 0: sample instead of receiving every message (the live view at ``--max-rate``): each topic is
+    #: read by a depth-1 reader that no executor waits on, and every ``sample_period`` the newest sample of
+    #: each is taken, so DDS overwrites the others without waking Python (a 1 kHz topic viewed at 100 Hz
+    #: costs 100 takes per second, not 1,000 callbacks). 0: every message (a bag).
+    sample_period: float = 0.0
 
     def validate(self) -> None:
         """Raise :class:`BagArgumentError` for out-of-range values."""
@@ -106,6 +112,8 @@ class RecorderOptions:
             raise BagArgumentError(f"--poll-period must be > 0 s, got {self.poll_period}")
         if not self.snapshot_timeout > 0:
             raise BagArgumentError(f"--snapshot-timeout must be > 0 s, got {self.snapshot_timeout}")
+        if not (math.isfinite(self.sample_period) and self.sample_period >= 0):
+            raise BagArgumentError(f"the sample period must be a finite number >= 0 s, got {self.sample_period}")
         if self.exclude is not None:
             try:
                 re.compile(self.exclude)
@@ -219,6 +227,14 @@ class Recorder(Node):
                 depth=100, reliability=QoSReliabilityPolicy.RELIABLE, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL
             )
             self._snapshot_key = writer.add_topic(PARAMETER_SNAPSHOT_TOPIC, PARAMETER_EVENT_TYPE, [qos_to_dict(latched)])
+        #: Sampling mode: the readers live on a second node of the same context (one DDS participant) that
+        #: no executor spins, so their samples wake nothing; ``_sample`` takes the newest of each.
+        self._sampler = None
+        self._callbacks: dict[str, Callable[..., None]] = {}
+        self._sample_timer = None
+        if options.sample_period > 0:
+            self._sampler = Node(f"{node_name}_sampler", context=context)
+            self._sample_timer = self.create_timer(options.sample_period, self._sample)
         self.get_logger().info(f"recording to {writer.bag_dir}")
         self._timer = self.create_timer(options.poll_period, self._poll)
         self._poll()
@@ -317,8 +333,12 @@ class Recorder(Node):
         pubs = self.get_publishers_info_by_topic(name)
         if not pubs:
             return False
-        qos = subscription_qos([p.qos_profile for p in pubs], self._opts.depth, self._opts.best_effort)
-        self._subs[name] = self.create_subscription(msg_class, name, self._make_callback(key, type_name), qos, raw=True)
+        depth = 1 if self._sampler is not None else self._opts.depth  # sampling: only the newest sample counts
+        qos = subscription_qos([p.qos_profile for p in pubs], depth, self._opts.best_effort)
+        callback = self._make_callback(key, type_name)
+        owner = self if self._sampler is None else self._sampler
+        self._subs[name] = owner.create_subscription(msg_class, name, callback, qos, raw=True)
+        self._callbacks[name] = callback
         self._sub_qos[name] = qos
         self._pub_counts[name] = len(pubs)
         self.get_logger().info(
@@ -328,7 +348,8 @@ class Recorder(Node):
         return True
 
     def _close(self, name: str) -> None:
-        self.destroy_subscription(self._subs.pop(name))
+        (self if self._sampler is None else self._sampler).destroy_subscription(self._subs.pop(name))
+        self._callbacks.pop(name, None)
         self._sub_qos.pop(name, None)
         self._pub_counts.pop(name, None)
         self.get_logger().info(f"stopped recording {name} (no client wants it)")
@@ -366,6 +387,23 @@ class Recorder(Node):
                     f"{qos.reliability.short_key}/{qos.durability.short_key} subscription: its messages are NOT "
                     f"recorded (start the recorder after all publishers, or give them the same QoS)"
                 )
+
+    def _sample(self) -> None:
+        """Sampling mode: hand the newest sample of every open reader to its callback (/clock first, so
+        that a stampless message sampled in the same round is logged at the newest clock)."""
+        from biped_bag.cdr import CLOCK_TYPE
+
+        order = sorted(self._subs, key=lambda n: self._topics[n][1] != CLOCK_TYPE)
+        for name in order:
+            sub = self._subs[name]
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                continue
+            if self._use_message_info:
+                self._callbacks[name](taken[0], taken[1])
+            else:
+                self._callbacks[name](taken[0])
 
     def _poll(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -469,12 +507,23 @@ class Recorder(Node):
     def stop(self) -> None:
         """Stop recording: destroy the timer, subscriptions and clients (the bag stays open)."""
         self.destroy_timer(self._timer)
+        if self._sample_timer is not None:
+            self.destroy_timer(self._sample_timer)
+            self._sample_timer = None
+        owner = self if self._sampler is None else self._sampler
         for sub in self._subs.values():
-            self.destroy_subscription(sub)
+            owner.destroy_subscription(sub)
         self._subs.clear()
+        self._callbacks.clear()
         for snap in self._snapshots.values():
             if snap.state not in ("done", "failed"):
                 self._finish_snapshot(snap, "failed")
+
+    def destroy_node(self) -> None:
+        if self._sampler is not None:
+            self._sampler.destroy_node()
+            self._sampler = None
+        super().destroy_node()
 
     @property
     def recorded_topics(self) -> list[str]:

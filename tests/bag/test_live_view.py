@@ -26,9 +26,10 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
 
 
-def _messages(port: int, topics: list[str], want: int, timeout: float) -> tuple[dict, dict]:
+def _messages(port: int, topics: list[str], want: int, timeout: float, arrivals: dict | None = None) -> tuple[dict, dict]:
     """Connect, subscribe to ``topics`` and collect ``want`` message frames per topic: returns
-    ({topic: advertised channel}, {topic: [(log_time_ns, payload), ...]})."""
+    ({topic: advertised channel}, {topic: [(log_time_ns, payload), ...]}); ``arrivals`` (if given) gets
+    {topic: [wall time of arrival, s, ...]}."""
     import websockets
 
     async def run():
@@ -57,6 +58,8 @@ def _messages(port: int, topics: list[str], want: int, timeout: float) -> tuple[
                 assert frame[0] == MESSAGE_DATA
                 sub_id, log_ns = struct.unpack_from("<IQ", frame, 1)
                 got[by_sub[sub_id]].append((log_ns, bytes(frame[13:])))
+                if arrivals is not None:
+                    arrivals.setdefault(by_sub[sub_id], []).append(loop.time())
             return channels, got
 
     return asyncio.run(run())
@@ -122,6 +125,49 @@ def test_client_subscribes_and_decodes_state_and_markers(ros, spawn):
         stamp = arr.markers[0].header.stamp
         assert log_ns == stamp.sec * 1_000_000_000 + stamp.nanosec
     assert bridge.stop() == 0, bridge.stderr
+
+
+def test_max_rate_samples_the_newest_message(ros, spawn):
+    """--max-rate 20 on a topic published at up to 500 Hz: the client gets about one message per 50 ms,
+    each newer than the last (the newest sample, never a backlog), and most messages are skipped."""
+    import threading
+    import time
+
+    from sensor_msgs.msg import JointState
+
+    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0", "--max-rate", "20"])
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    node = ros.node("sim_stand_in")
+    pub = node.create_publisher(JointState, "/biped/state", 10)
+    bridge.wait_for_line(r"offering /biped/state", 30)
+    stop = threading.Event()
+
+    def publish():
+        k = 0
+        while not stop.is_set():
+            k += 1
+            js = JointState(name=["q0"], position=[float(k)])
+            js.header.stamp.sec, js.header.stamp.nanosec = 1, 1000 * k
+            pub.publish(js)
+            time.sleep(0.002)
+
+    t = threading.Thread(target=publish, daemon=True)
+    t.start()
+    arrivals: dict = {}
+    try:
+        _, got = _messages(port, ["/biped/state"], want=12, timeout=60, arrivals=arrivals)
+    finally:
+        stop.set()
+        t.join(5)
+    ks = [round(decode_joint_state(payload).position[0]) for _, payload in got["/biped/state"]]
+    assert len(ks) == 12 and all(b > a for a, b in zip(ks, ks[1:])), ks
+    # sampled, not streamed: at most one message per period (timer jitter: 0.5 of the 50 ms period) ...
+    gaps = [b - a for a, b in zip(arrivals["/biped/state"], arrivals["/biped/state"][1:])]
+    assert sorted(gaps)[len(gaps) // 2] >= 0.5 * 0.05, gaps
+    # ... so most of what was published never went out
+    assert len(ks) - 1 < 0.5 * (ks[-1] - ks[0]), ks
+    assert bridge.stop() == 0, bridge.stderr
+    assert "sampled at 20 Hz" in bridge.stderr
 
 
 def _graph_subscriptions(node, topic: str) -> int:
