@@ -16,7 +16,6 @@ import pytest
 from biped_bag.cdr import decode_joint_state
 from biped_bag.format import message_definition
 
-from .conftest import wait_until
 
 pytestmark = pytest.mark.ros
 
