@@ -16,7 +16,6 @@ import pytest
 from biped_bag.cdr import decode_joint_state
 from biped_bag.format import message_definition
 
-
 pytestmark = pytest.mark.ros
 
 #: Foxglove WebSocket protocol: the subprotocol foxglove-sdk's server speaks, and the opcode of a
