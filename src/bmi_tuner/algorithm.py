@@ -318,6 +318,7 @@ def tune(
     phase0: bool = True,
     restarts: int = 5,
     seed: int = DEFAULT_SEED,
+    project: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> TuneResult:
     """Tune xi so that the Jacobian A(xi) of a return map becomes Schur stable (iterative BMI).
 
@@ -385,6 +386,12 @@ def tune(
         Perturbed restarts of phase 0 when a run ends with ``rho(A_hat) >= 1``.
     seed : int, >= 0
         Seed of those perturbations (runs are deterministic for a given seed).
+    project : callable or None
+        ``project(xi) -> xi'`` (p,): the admissible point nearest to a candidate, for constraints on xi
+        that the linearization does not see (:func:`bmi_tuner.biped.tune_biped` bounds the conditioning
+        of the decoupling matrices with it). Every candidate of the outer iteration is projected before
+        the true Jacobian is evaluated there, so every accepted iterate is admissible (xi0 is taken as
+        given). None: no constraint.
 
     Returns
     -------
@@ -406,7 +413,7 @@ def tune(
     v.check_callable("sensitivity", sensitivity)
     xi = v.check_xi0(xi0)
     o = _check_options(1, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_ftol, trust_radius,
-                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0, restarts, seed)
+                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0, restarts, seed, project)
     p = xi.size
     n_box = []
 
@@ -444,6 +451,7 @@ def tune_product(
     phase0: bool = True,
     restarts: int = 5,
     seed: int = DEFAULT_SEED,
+    project: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> TuneResult:
     """:func:`tune` for a Jacobian that is a product ``A = A_m ... A_1`` (e.g. a period-two gait).
 
@@ -494,7 +502,7 @@ def tune_product(
                               "for a single Jacobian use tune()")
     m = len(first)
     o = _check_options(m, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_ftol, trust_radius,
-                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0, restarts, seed)
+                       solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0, restarts, seed, project)
     n_box = []
     cache = {"first": first}
 
@@ -522,7 +530,7 @@ def tune_product(
 
 def _check_options(m, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_ftol, trust_radius,
                    solver, fallback_solver, bmi_time_limit, time_limit, progress, verbose, phase0=True, restarts=5,
-                   seed=DEFAULT_SEED) -> dict:
+                   seed=DEFAULT_SEED, project=None) -> dict:
     w = v.positive("w", w)
     max_iter = v.positive_int("max_iter", max_iter)
     target = v.in_range("target", target, 0.0, 1.0, hint="; it is a bound on the spectral radius, e.g. 0.999 or 0.5")
@@ -556,10 +564,12 @@ def _check_options(m, w, max_iter, target, mu_min, kappa, eps, max_inner, inner_
         raise v.BMIOptionError(f"phase0 must be True or False, got {phase0!r}")
     restarts = v.positive_int("restarts", restarts, minimum=0)
     seed = v.positive_int("seed", seed, minimum=0)
+    if project is not None:
+        v.check_callable("project", project)
     return dict(m=m, w=w, max_iter=max_iter, target=target, mu_min=mu_min, kappa=kappa, eps=eps, max_inner=max_inner,
                 inner_ftol=inner_ftol, trust_radius=trust_radius, solver=names["solver"], fallback=names["fallback_solver"],
                 bmi_time_limit=bmi_time_limit, time_limit=time_limit, progress=progress, verbose=int(verbose),
-                phase0=bool(phase0), restarts=restarts, seed=seed)
+                phase0=bool(phase0), restarts=restarts, seed=seed, project=project)
 
 
 def _product_sensitivity(factors, S) -> np.ndarray:
@@ -602,6 +612,7 @@ class _Outer:
         self.step_scale = None
         self.p0_starts = 0  # phase-0 starts that ended with rho(A_hat) >= 1
         self.p0_found = False  # some phase 0 reached rho(A_hat) < 1
+        self.x_new = xi  # the last point the outer line search evaluated (see line_search)
         self.deadline = None if o["time_limit"] is None else t_start + o["time_limit"]
 
     def finish(self, status, message):
@@ -620,6 +631,17 @@ class _Outer:
         self.history.append(rec)
         _report(rec, self.o["progress"], self.o["verbose"])
 
+    def point(self, x):
+        """The candidate x, projected onto the admissible set when the call has ``project``."""
+        project = self.o["project"]
+        if project is None:
+            return x
+        xp = np.asarray(project(x.copy()), dtype=float)
+        if xp.shape != x.shape or not np.all(np.isfinite(xp)):
+            raise v.BMIShapeError(f"project(xi) must return a finite array of shape {x.shape}, got shape {xp.shape}"
+                                  f"{'' if xp.shape != x.shape else ' with NaN/inf'}; fix the projection")
+        return xp
+
     def evaluate(self, xi, where):
         """True factors at xi, or None if they hold NaN/inf."""
         F = self.factors_of(xi, where)
@@ -636,20 +658,22 @@ class _Outer:
                             radius=self.radius, restarts=o["restarts"], max_evals=_PHASE0_MAX_EVALS,
                             deadline=deadline, seed=o["seed"] + len(self.history))
 
-    def line_search(self, dxi, it, rho_pred=-math.inf, *, F_first=None):
+    def line_search(self, dxi, it, rho_pred=-math.inf, *, F_first=None, x_first=None):
         """Outer acceptance on the TRUE Jacobian: the first of dxi, dxi/2, dxi/4 that lowers rho(A(xi)).
 
         Returns ``(t, F_new, rho_new)``; ``t = 0`` if none did (F_new None if an evaluation was not
-        finite). Updates the outer radius; a rejection shrinks it only if the linearization predicted a
-        decrease (``rho_pred``, the radius of A_hat at the step, below rho): otherwise the model did not
+        finite); the point itself (``xi + t dxi``, projected when the call has ``project``) is left in
+        :attr:`x_new`. Updates the outer radius; a rejection shrinks it only if the linearization predicted
+        a decrease (``rho_pred``, the radius of A_hat at the step, below rho): otherwise the model did not
         fail and its region of validity is unknown.
         """
         norm = float(np.linalg.norm(dxi))
         for t in (1.0,) + _OUTER_BACKTRACK:
             if t == 1.0 and F_first is not None:
-                F_new = F_first  # already evaluated by the caller
+                F_new, self.x_new = F_first, x_first  # already evaluated by the caller
             else:
-                F_new = self.evaluate(self.xi + t * dxi, f"xi at iteration {it + 1}")
+                self.x_new = self.point(self.xi + t * dxi)
+                F_new = self.evaluate(self.x_new, f"xi at iteration {it + 1}")
             if F_new is None:
                 return t, None, math.nan
             rho_new = spectral_radius(product(F_new))
@@ -669,14 +693,15 @@ class _Outer:
 def _better_step(run, it, d_bmi, d_p0):
     """The BMI's step or phase 0's, whichever gives the lower rho of the TRUE Jacobian at full length.
 
-    Returns ``(F, d)``: the factors at ``xi + d`` (None if not finite there) and the chosen step
-    (the object ``d_p0`` itself when phase 0's step wins, so the caller can tell).
+    Returns ``(F, d, x)``: the factors at ``x`` (None if not finite there), the chosen step (the object
+    ``d_p0`` itself when phase 0's step wins, so the caller can tell) and ``x = xi + d`` (projected).
     """
     where = f"xi at iteration {it + 1}"
-    F_b, F_p = run.evaluate(run.xi + d_bmi, where), run.evaluate(run.xi + d_p0, where)
+    x_b, x_p = run.point(run.xi + d_bmi), run.point(run.xi + d_p0)
+    F_b, F_p = run.evaluate(x_b, where), run.evaluate(x_p, where)
     r_b = math.inf if F_b is None else spectral_radius(product(F_b))
     r_p = math.inf if F_p is None else spectral_radius(product(F_p))
-    return (F_p, d_p0) if r_p < r_b else (F_b, d_bmi)
+    return (F_p, d_p0, x_p) if r_p < r_b else (F_b, d_bmi, x_b)
 
 
 def _phase0_reached(run, S, p0, it, t_bmi, rho_start):
@@ -686,7 +711,7 @@ def _phase0_reached(run, S, p0, it, t_bmi, rho_start):
     if F_new is not None and rho_new < target:
         Wc, _ = lyapunov_start_cyclic(_lin(run.F, S, d0), kappa)
         mu = best_mu_cyclic(_lin(run.F, S, d0), Wc) - o["eps"]
-        run.xi, run.F, run.rho, run.W = run.xi + t * d0, F_new, rho_new, Wc
+        run.xi, run.F, run.rho, run.W = run.x_new, F_new, rho_new, Wc
         nd = t * float(np.linalg.norm(d0))
         run.add(IterationRecord(it, rho_start, rho_new, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
                                 "", st.PHASE0, p0.rho, p0.starts, t))
@@ -716,7 +741,7 @@ def _phase0_failed(run, S, p0, it, t_bmi, rho_start):
                                 "", st.PHASE0, p0.rho, p0.starts, t))
         return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values"), S
     if t > 0:
-        run.xi, run.F, run.rho, S = run.xi + t * d0, F_new, rho_new, None
+        run.xi, run.F, run.rho, S = run.x_new, F_new, rho_new, None
     run.add(IterationRecord(it, rho_start, run.rho, p0.rho, mu, nd**2, nd, 0, 0, time.perf_counter() - t_bmi, 0.0,
                             "", st.PHASE0, p0.rho, p0.starts, t))
     if run.rho < target:
@@ -811,15 +836,15 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
             # rho for a shorter step): take phase 0's step.
             res.dxi, res.status = d0, st.PHASE0_STEP
             rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
-        F_first = None
+        F_first = x_first = None
         if p0 is not None and p0.rho < rho_hat:
             # Phase 0 reached a lower radius of the linearization than the BMI (whose objective also
             # pays for the step length): the two steps are compared on the TRUE Jacobian.
-            F_first, d_first = _better_step(run, it, res.dxi, d0)
+            F_first, d_first, x_first = _better_step(run, it, res.dxi, d0)
             if d_first is d0:
                 res.dxi, res.status = d0, st.PHASE0_STEP
                 rho_hat, step_norm = p0.rho, float(np.linalg.norm(d0))
-        t, F_new, rho_new = run.line_search(res.dxi, it, rho_hat, F_first=F_first)
+        t, F_new, rho_new = run.line_search(res.dxi, it, rho_hat, F_first=F_first, x_first=x_first)
         if t > 0 and F_new is None:
             run.add(record(math.nan, t))
             return run.finish(st.EVALUATION_FAILED, f"jacobian(xi) returned non-finite values after the step of outer iteration {it}; xi is the last iterate with finite values")
@@ -831,7 +856,7 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
                                   f"point of the iteration with rho(A(xi)) = {run.rho:.6g} >= target {target:g}; a larger w, a larger "
                                   "mu_min or a different xi0 may help")
         else:
-            run.xi, run.F, run.W = run.xi + t * res.dxi, F_new, res.W
+            run.xi, run.F, run.W = run.x_new, F_new, res.W
             run.rho, S = rho_new, None
             run.add(record(rho_new, t))
             if run.rho < target:

@@ -207,8 +207,9 @@ def tune_biped(
     max_condition : float or None
         Repair the start first (:func:`bmi_tuner.conditioning.condition_start`): every output matrix
         whose decoupling matrix has a condition number above this somewhere on the orbit is moved to
-        the nearest one that has not (well-conditioned ones are untouched; the nominal start is). None:
-        start from xi0 as given.
+        the nearest one that has not (well-conditioned ones are untouched; the nominal start is); and
+        the same projection is applied to every candidate of the iteration (``tune(project=...)``), so
+        that every iterate keeps the bound. None: start from xi0 as given, no bound.
     tune_options
         Passed to :func:`bmi_tuner.tune` / :func:`bmi_tuner.tune_product` (e.g. ``kappa``).
     """
@@ -237,6 +238,11 @@ def tune_biped(
     # BMI is still bounded by max_inner SDPs (30), ~0.5-4 s here.
     opts = dict(w=w, max_iter=max_iter, target=target, progress=progress, verbose=verbose,
                 trust_radius=DEFAULT_TRUST_RADIUS, kappa=DEFAULT_KAPPA, bmi_time_limit=None)
+    if max_condition is not None:
+        # every candidate of the outer iteration keeps the decoupling matrices well conditioned (the
+        # linearization does not see D's conditioning; near-singular D made rho hypersensitive and the
+        # iteration stall, bench/intuitive_starts.py starts 13 and 64)
+        opts["project"] = lambda x: condition_start(lin, x, max_condition).xi
     opts.update(tune_options)
     if method == "paper":
         res = tune(bj.A, bj.dA, xi_start, **opts)

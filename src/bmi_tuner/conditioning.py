@@ -67,17 +67,22 @@ class StartRepair:
                 f"||dxi|| = {self.step_norm:.3g}): " + "; ".join(parts))
 
 
-def _blocks(lin, xi, n_theta):
-    """Yield ``(key, index, weights, gammas)`` per (subsystem, stance) block of xi.
+def _blocks(lin, degree, n_theta):
+    """``[(key, index, weights, gammas)]`` per (subsystem, stance) block of an xi of output degree D.
 
     ``index`` (D + 1, 3, n_e) positions of the block's Bezier coefficients in xi; ``weights`` (G, D + 1)
-    Bernstein weights on the phase grid; ``gammas`` (G, n_e, 3) the orbit's Gamma_i there.
+    Bernstein weights on the phase grid; ``gammas`` (G, n_e, 3) the orbit's Gamma_i there. Cached per
+    (linearization, degree, grid): the projection of :func:`tune_biped` calls it for every candidate.
     """
-    from biped_core.gains import bernstein, degree_of_xi
+    key = (id(lin), degree, n_theta)
+    hit = _BLOCK_CACHE.get(key)
+    if hit is not None and hit[0] is lin:
+        return hit[1]
+    from biped_core.gains import bernstein
     from biped_core.layout import Stance
     from biped_core.poincare import SUBSYSTEMS, xi_index
 
-    degree = degree_of_xi(xi)
+    out = []
     for stance in (Stance.RIGHT, Stance.LEFT):
         pf = lin.gait.phases[stance]
         thetas = np.linspace(pf.theta_start, pf.theta_end, n_theta)
@@ -85,7 +90,13 @@ def _blocks(lin, xi, n_theta):
         weights, _ = bernstein(degree, s)
         for sub in SUBSYSTEMS:
             gammas = np.stack([lin.decoupling.gamma(sub, stance, th) for th in thetas])
-            yield (sub.name, stance.name.lower()), xi_index(degree, sub.name, stance), weights, gammas
+            out.append(((sub.name, stance.name.lower()), xi_index(degree, sub.name, stance), weights, gammas))
+    _BLOCK_CACHE.clear()  # one linearization at a time is what a process tunes
+    _BLOCK_CACHE[key] = (lin, out)
+    return out
+
+
+_BLOCK_CACHE: dict = {}
 
 
 def _log_conditions(coeff, weights, gammas):
@@ -106,9 +117,11 @@ def decoupling_conditions(lin, xi, n_theta: int = DEFAULT_N_THETA) -> dict:
     n_theta : int
         Points of the phase grid per stance.
     """
+    from biped_core.gains import degree_of_xi
+
     xi = np.asarray(xi, dtype=float)
     out = {}
-    for key, idx, weights, gammas in _blocks(lin, xi, n_theta):
+    for key, idx, weights, gammas in _blocks(lin, degree_of_xi(xi), int(n_theta)):
         out[key] = float(np.exp(np.max(_log_conditions(xi[idx], weights, gammas))))
     return out
 
@@ -139,7 +152,9 @@ def condition_start(lin, xi, max_condition: float = DEFAULT_MAX_CONDITION, n_the
     out = xi_in.copy()
     log_c = math.log(max_condition)
     before, after, repaired = {}, {}, []
-    for key, idx, weights, gammas in _blocks(lin, xi_in, int(n_theta)):
+    from biped_core.gains import degree_of_xi
+
+    for key, idx, weights, gammas in _blocks(lin, degree_of_xi(xi_in), int(n_theta)):
         c0 = xi_in[idx].copy()
         worst0 = float(np.max(_log_conditions(c0, weights, gammas)))
         before[key] = float(np.exp(worst0))

@@ -28,7 +28,12 @@ own: the first step is the one that would reach the goal by linear extrapolation
 ``-(f - goal) g / ||g||^2``, and BFGS's first update rescales the inverse Hessian by ``s^T y / y^T y``.
 
 The search stops at the first point below ``goal`` (the tuner passes its target), at a stationary
-point, or on its budget (split evenly between the runs). If it ends with ``rho >= goal`` it restarts,
+point, or on its budget (split evenly between the runs). If every run ends with ``rho >= goal``, a
+last run minimizes the *unstable log-volume* ``sum_{|lambda| > goal} log(|lambda| / goal)``
+(:class:`LinearizedUnstableVolume`) from the best point and then rho again from where it ended: the
+minima of rho that stop BFGS sit where several eigenvalues coalesce (measured on the biped: a triple
+eigenvalue with a gradient of norm 4e12), and there the log-volume is still smooth, so its descent
+moves the whole cluster. Before that, it restarts,
 alternately from a perturbation of the best point and from a fresh point around ``d = 0`` (seeded
 generator, so runs are deterministic; perturbation lengths 0.03 ... 10 times the natural step scale
 ``max(rho, 1) / ||[vec A_k]||_2``, or ``||d_best||`` if larger for the local ones). Every evaluation is
@@ -150,6 +155,59 @@ class LinearizedRadius:
         return r, grad
 
 
+class LinearizedUnstableVolume(LinearizedRadius):
+    """``f(d) = sum over |lambda_i(A_hat(d))| > g of log(|lambda_i| / g)`` and its gradient (p,).
+
+    Zero exactly when ``rho(A_hat) <= g``. Unlike rho, whose minima sit where several eigenvalues
+    coalesce (there its gradient is unbounded and BFGS stops), f is the log of the determinant of
+    A_hat restricted to the invariant subspace of the eigenvalues above g, an analytic function of d as
+    long as no eigenvalue crosses the circle ``|lambda| = g``, however the eigenvalues inside the cluster
+    coalesce. With the ordered complex Schur form ``A_hat = U [[T11, T12], [0, T22]] U^H`` (T11: the k
+    eigenvalues above g), the right basis ``Q = U[:, :k]`` and the left one ``Y^H = [I, R] U^H`` with
+    ``T11 R - R T22 = T12`` (so ``Y^H A_hat = T11 Y^H``, ``Y^H Q = I``):
+
+        d f = Re tr(T11^-1 Y^H dA_hat Q) = Re tr(G dA_hat),   G = Q T11^-1 Y^H,
+
+    with the product rule over the factors as in :class:`LinearizedRadius`.
+    """
+
+    def __init__(self, factors, sens, g: float):
+        super().__init__(factors, sens)
+        self.g = float(g)
+
+    def __call__(self, d):
+        import scipy.linalg as sla
+
+        self.evaluations += 1
+        mats = self.matrices(d)
+        P = mats[0]
+        for M in mats[1:]:
+            P = M @ P
+        if not np.all(np.isfinite(P)):
+            return math.inf, np.zeros(self.p)
+        g = self.g
+        T, U, k = sla.schur(P, output="complex", sort=lambda z: abs(z) > g)
+        if k == 0:
+            return 0.0, np.zeros(self.p)
+        n = P.shape[0]
+        T11 = T[:k, :k]
+        if k < n:
+            R = sla.solve_sylvester(T11, -T[k:, k:], T[:k, k:])
+            Yh = np.hstack([np.eye(k), R]) @ U.conj().T
+        else:
+            Yh = U.conj().T
+        G = U[:, :k] @ np.linalg.solve(T11, Yh)
+        f = float(np.sum(np.log(np.abs(np.diag(T11)) / g)))
+        if len(mats) == 1:
+            grad = np.real(np.einsum("ij,kji->k", G, self.S[0]))
+        else:
+            left, right = _left_right(mats)
+            grad = sum(np.real(np.einsum("ij,kji->k", Rj @ G @ Lj, Sj)) for Lj, Sj, Rj in zip(left, self.S, right))
+        if not (math.isfinite(f) and np.all(np.isfinite(grad))):
+            return math.inf, np.zeros(self.p)
+        return f, grad
+
+
 def natural_scale(fn: LinearizedRadius, rho0: float) -> float:
     """Step length that changes the Jacobian by about ``max(rho, 1)``: ``max(rho, 1) / ||[vec A_k]||_2``."""
     gain = float(np.linalg.norm(np.hstack([S.reshape(fn.p, -1) for S in fn.S]), 2))
@@ -233,7 +291,8 @@ def lower_radius(factors, sens, *, goal: float, radius: float = math.inf, restar
     restarts : int
         Perturbed restarts allowed when a run ends with ``rho >= goal``.
     max_evals : int
-        Budget of eigendecompositions over all runs.
+        Budget of eigendecompositions over the BFGS runs on rho and their restarts (split evenly); the
+        last-resort run on the log-volume and the rho run after it get one such share each on top.
     deadline : float or None
         ``time.perf_counter()`` value after which the search stops.
     seed : int
@@ -273,4 +332,19 @@ def lower_radius(factors, sens, *, goal: float, radius: float = math.inf, restar
             centre, length = np.zeros(p), _RESTART_SCALES[k % len(_RESTART_SCALES)] * scale0
         x = _clip(centre + length * z, radius)
         f, g = fn(x)
-    return Phase0Result(best_d, float(best_f), float(f0), fn.evaluations, starts, time.perf_counter() - t0, bool(best_f < goal))
+    evaluations = fn.evaluations
+    if best_f >= goal and (deadline is None or time.perf_counter() <= deadline):
+        # Last resort: the unstable log-volume (smooth where the eigenvalues above the goal coalesce,
+        # which is where BFGS on rho stops), from the best point, then rho again from where it ended.
+        vol = LinearizedUnstableVolume(factors, sens, goal)
+        fv, gv = vol(best_d)
+        if math.isfinite(fv) and fv > 0:
+            starts += 1
+            d_v, _ = _bfgs(vol, best_d, fv, gv, 1e-300, radius, per_run, deadline)
+            f, g = fn(d_v)
+            d, fd = _bfgs(fn, d_v, f, g, goal, radius, fn.evaluations + per_run, deadline)
+            for cand, fc in ((d_v, f), (d, fd)):
+                if fc < best_f:
+                    best_d, best_f = cand, fc
+        evaluations = fn.evaluations + vol.evaluations
+    return Phase0Result(best_d, float(best_f), float(f0), evaluations, starts, time.perf_counter() - t0, bool(best_f < goal))

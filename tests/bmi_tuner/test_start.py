@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from bmi_tuner import tune, statuses
+from bmi_tuner.errors import BMICallableError
 from bmi_tuner.start import LinearizedRadius, lower_radius
 
 DATA = Path(__file__).resolve().parents[2] / "bench" / "data" / "sof"
@@ -67,7 +68,8 @@ def test_restarts_are_counted_and_bounded():
     xi0 = np.zeros(basis.shape[0])
     for restarts in (0, 3):
         r = lower_radius([jac(xi0)], [sens(xi0)], goal=0.999, restarts=restarts, seed=1)
-        assert r.starts == restarts + 1 and not r.reached and r.rho >= 1
+        # 1 + restarts runs on rho, then the last resort on the unstable log-volume (counted as one start)
+        assert r.starts == restarts + 2 and not r.reached and r.rho >= 1
         assert r.rho <= r.rho0  # the best point is kept
 
 
@@ -95,7 +97,7 @@ def test_no_start_found_is_reported_as_infeasible_with_the_count():
     A, basis, jac, sens = sof("NN3")
     res = tune(jac, sens, np.zeros(basis.shape[0]), max_iter=2, restarts=2)
     assert res.status == statuses.INFEASIBLE
-    assert "no start of 6 found" in res.message  # 2 outer iterations x (1 + 2 restarts)
+    assert "no start of 8 found" in res.message  # 2 outer iterations x (1 + 2 restarts + the log-volume run)
     assert res.spectral_radius >= 1 and res.spectral_radius <= res.history[0].rho_start
     assert all(r.bmi_status == statuses.PHASE0 and r.inner_iterations == 0 for r in res.history)
 
@@ -149,3 +151,89 @@ def test_bad_new_options_are_typed_errors():
         tune(jac, sens, np.zeros(basis.shape[0]), seed=1.5)
     with pytest.raises(BMIOptionError, match="phase0"):
         tune(jac, sens, np.zeros(basis.shape[0]), phase0="yes")
+
+
+def test_project_keeps_every_evaluated_candidate_admissible():
+    """``tune(project=...)``: every point at which the true Jacobian is evaluated after xi0 is the
+    projection of a candidate (here onto the ball ||xi - xi*|| <= r around the planted solution, which
+    holds stabilizing points), so the result is admissible and still converges."""
+    from bmi_tuner.examples import planted_sof
+
+    prob = planted_sof(6, ((1, 3), (1, 3)), rho0=1.5, seed=0)
+    xi_star = prob.xi_star
+    r = 0.5 * float(np.linalg.norm(prob.xi0 - xi_star))  # xi0 lies outside the ball: the bound binds
+
+    def project(x):
+        d = x - xi_star
+        nd = float(np.linalg.norm(d))
+        return x if nd <= r else xi_star + d * (r / nd)
+
+    seen = []
+
+    def jacobian(x):
+        seen.append(np.array(x, dtype=float))
+        return prob.jacobian(x)
+
+    res = tune(jacobian, prob.sensitivity, prob.xi0, target=0.9, max_iter=10, project=project)
+    assert res.status == "converged", res.message
+    assert np.linalg.norm(res.xi - xi_star) <= r * (1 + 1e-12)
+    later = [x for x in seen[1:] if not np.array_equal(x, prob.xi0)]
+    assert later and all(np.linalg.norm(x - xi_star) <= r * (1 + 1e-12) for x in later)
+
+
+def test_a_bad_projection_is_named():
+    from bmi_tuner.errors import BMIShapeError
+    from bmi_tuner.examples import planted_sof
+
+    prob = planted_sof(6, ((1, 3), (1, 3)), rho0=1.5, seed=0)
+    with pytest.raises(BMIShapeError, match="project"):
+        tune(prob.jacobian, prob.sensitivity, prob.xi0, target=0.9, project=lambda x: x[:-1])
+    with pytest.raises(BMICallableError, match="project"):
+        tune(prob.jacobian, prob.sensitivity, prob.xi0, target=0.9, project=3.0)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_unstable_volume_value_and_gradient(m):
+    """sum of log(|lambda| / g) over the eigenvalues above g, and its gradient against central
+    differences (the Schur/Sylvester form), for one factor and for a product of two."""
+    from bmi_tuner.start import LinearizedUnstableVolume
+
+    rng = np.random.default_rng(3 + m)
+    n, p, g = 7, 5, 0.9
+    F = [rng.normal(size=(n, n)) for _ in range(m)]
+    S = [rng.normal(size=(p, n, n)) for _ in range(m)]
+    fn = LinearizedUnstableVolume(F, S, g)
+    d = 0.1 * rng.normal(size=p)
+    f, grad = fn(d)
+    P = np.eye(n)
+    for Fj, Sj in zip(F, S):
+        P = (Fj + np.tensordot(d, Sj, axes=1)) @ P
+    lam = np.abs(np.linalg.eigvals(P))
+    assert f == pytest.approx(np.sum(np.log(lam[lam > g] / g)), rel=1e-12)
+    # central differences with h = 1e-6: truncation O(h^2 f''') ~ 1e-11, rounding ~ 1e-16 / h = 1e-10
+    h = 1e-6
+    for _ in range(3):
+        z = rng.normal(size=p)
+        z /= np.linalg.norm(z)
+        fd = (fn(d + h * z)[0] - fn(d - h * z)[0]) / (2 * h)
+        assert grad @ z == pytest.approx(fd, rel=1e-6, abs=1e-8)
+    # zero (and a zero gradient) once every eigenvalue is inside the circle of radius g
+    small = LinearizedUnstableVolume([0.1 * F[0] / np.max(np.abs(np.linalg.eigvals(F[0])))], [S[0]], g)
+    f0, g0 = small(np.zeros(p))
+    assert f0 == 0.0 and not np.any(g0)
+
+
+def test_log_volume_moves_a_coalesced_cluster():
+    """A local minimum of rho where the eigenvalues coalesce: A(d) = J + d1 E1 + d2 E2 with J a 2x2 Jordan
+    block at 1.2. rho's gradient is unbounded at d = 0; the log-volume (log |det| of the block) has the
+    finite gradient (tr(J^-1 E1), tr(J^-1 E2)); and phase 0 from that point reaches the goal."""
+    from bmi_tuner.start import LinearizedUnstableVolume
+
+    J = np.array([[1.2, 1.0], [0.0, 1.2]])
+    E = np.array([[[1.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [1.0, 0.0]]])
+    vol = LinearizedUnstableVolume([J], [E], 0.5)
+    f, g = vol(np.zeros(2))
+    assert f == pytest.approx(2 * np.log(1.2 / 0.5))
+    np.testing.assert_allclose(g, [np.trace(np.linalg.solve(J, E[0])), np.trace(np.linalg.solve(J, E[1]))], rtol=1e-8)
+    r = lower_radius([J], [E], goal=0.5, restarts=0)
+    assert r.reached and r.rho < 0.5
