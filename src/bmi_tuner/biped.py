@@ -43,6 +43,8 @@ from .conditioning import DEFAULT_MAX_CONDITION, condition_start
 DEFAULT_TRUST_RADIUS = None
 #: Bound on cond(W). With 1e4 the certificate saturates before rho < 1 (measured), 1e6 does not.
 DEFAULT_KAPPA = 1e6
+#: The iterates of :func:`tune_biped` keep cond(D) <= this factor times its ``max_condition`` (the start's bound).
+TUNE_CONDITION_FACTOR = 3.0
 #: Outer iterations of :func:`tune_biped` and ``bmi-tune``: the nominal start needs 3; starts a hundred
 #: times more unstable (bench/intuitive_starts.py) lower rho by a factor 2-3 per iteration and need 10-20.
 DEFAULT_MAX_ITER = 30
@@ -208,8 +210,9 @@ def tune_biped(
         Repair the start first (:func:`bmi_tuner.conditioning.condition_start`): every output matrix
         whose decoupling matrix has a condition number above this somewhere on the orbit is moved to
         the nearest one that has not (well-conditioned ones are untouched; the nominal start is); and
-        the same projection is applied to every candidate of the iteration (``tune(project=...)``), so
-        that every iterate keeps the bound. None: start from xi0 as given, no bound.
+        the same projection, with the bound ``TUNE_CONDITION_FACTOR`` (3) times larger, is applied to
+        every candidate of the iteration (``tune(project=...)``), so that every iterate keeps it. None:
+        start from xi0 as given, no bound.
     tune_options
         Passed to :func:`bmi_tuner.tune` / :func:`bmi_tuner.tune_product` (e.g. ``kappa``).
     """
@@ -241,8 +244,10 @@ def tune_biped(
     if max_condition is not None:
         # every candidate of the outer iteration keeps the decoupling matrices well conditioned (the
         # linearization does not see D's conditioning; near-singular D made rho hypersensitive and the
-        # iteration stall, bench/intuitive_starts.py starts 13 and 64)
-        opts["project"] = lambda x: condition_start(lin, x, max_condition).xi
+        # iteration stall, bench/intuitive_starts.py start 13), with room above the start's bound: at the
+        # bound itself the repaired starts sit on its boundary, where projected steps stalled (start 52)
+        bound = TUNE_CONDITION_FACTOR * max_condition
+        opts["project"] = lambda x: condition_start(lin, x, bound).xi
     opts.update(tune_options)
     if method == "paper":
         res = tune(bj.A, bj.dA, xi_start, **opts)
