@@ -15,13 +15,12 @@ Each sample arrives at both readers from the same receive thread; if the wake-up
 reader has the sample, a task of the node's executor drains again, and again, until the sample is there
 (or :data:`OWED_GIVE_UP` passed: lost at the data reader), so that a node whose loop stays in the
 executor (:func:`biped_ros.spin.spin_for`) is not held up; the node's loop may also drain
-(:meth:`PinnedInputs.poll`): a sample is never left behind.
+(:meth:`PinnedInputs.poll`): a sample is never left behind. The data reader creates before the wake-up
+one, so Fast DDS, which serves a participant's readers in creation order, normally delivers to it first.
 
 One reader per topic instead (a ``rclpy.waitable.Waitable`` over the data reader, taken by the executor)
 was tried and measured: the EventsExecutor runs a task for every event of a waitable, and per message that
-costs more than the second reader (``docs/speed.md``). The data reader
-creates before the wake-up one, so Fast DDS, which serves a participant's readers in creation order,
-normally delivers to it first.
+costs more than the second reader (``bench/bench_pinned.py --one-reader``, ``docs/speed.md``).
 """
 
 from __future__ import annotations
