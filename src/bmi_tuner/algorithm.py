@@ -474,7 +474,7 @@ def tune_product(
         ``sensitivities(xi) -> sequence of m (p, n, n) ndarrays``, ``[j][k] = dA_j/dxi_k``.
     xi0 : (p,) array_like
         Starting parameters.
-    w, max_iter, target, kappa, eps, max_inner, inner_ftol, trust_radius, phase0, restarts, seed : see :func:`tune`
+    w, max_iter, target, kappa, eps, max_inner, inner_ftol, trust_radius, phase0, restarts, seed, project : see :func:`tune`
     mu_min : float in (0, 1) or None
         As in :func:`tune`; the default is ``1 - target**(2/m)`` (capped at 0.99), so that the
         certified bound ``(1 - mu)^{m/2}`` meets the target.

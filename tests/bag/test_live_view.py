@@ -164,8 +164,9 @@ def test_max_rate_samples_the_newest_message(ros, spawn):
     assert sorted(gaps)[len(gaps) // 2] >= 0.5 * 0.05, gaps
     # ... so most of what was published never went out
     assert len(ks) - 1 < 0.5 * (ks[-1] - ks[0]), ks
+    # the sampling reader keeps only the newest sample (depth 1; a bag's recorder or --max-rate 0: 100)
+    assert "depth 1," in bridge.wait_for_line(r"recording /biped/state", 5)
     assert bridge.stop() == 0, bridge.stderr
-    assert "sampled at 20 Hz" in bridge.stderr
 
 
 def _graph_subscriptions(node, topic: str) -> int:
