@@ -151,6 +151,14 @@ _PHASE0_MAX_EVALS = 3000
 #: fractions; the outer radius (a bound on ||dxi|| for phase 0 and the BMI's first trust radius)
 #: becomes the accepted length, or 1/8 of the step if none was accepted.
 _OUTER_BACKTRACK = (0.5, 0.25)
+#: Stagnation restarts of the outer iteration: when rho(A(xi)) fell by less than 1 % over the last 5 outer
+#: iterations (and is still above the target), the iteration restarts from a seeded random perturbation
+#: of the best iterate of length 0.01, 0.03, 0.1 times max(1, ||xi||) (at most 3 restarts), and the best
+#: iterate is what is returned. Measured on the biped's intuitive starts: the rule fired on none of the 97
+#: that converged without it, and at start 64's local minimum (rho 0.7298, five eigenvalues of that
+#: modulus) every perturbation of length 0.02-0.2 led to rho < 0.5 within 3-5 iterations.
+_STAGNATION_WINDOW, _STAGNATION_RATIO = 5, 0.99
+_RESTART_SCALES = (0.01, 0.03, 0.1)
 _OUTER_REJECT_SHRINK = 0.125
 
 @dataclass(frozen=True)
@@ -613,10 +621,18 @@ class _Outer:
         self.p0_starts = 0  # phase-0 starts that ended with rho(A_hat) >= 1
         self.p0_found = False  # some phase 0 reached rho(A_hat) < 1
         self.x_new = xi  # the last point the outer line search evaluated (see line_search)
+        self.restarts = 0  # stagnation restarts so far
+        self.restart_from = 0  # len(history) at the last restart (the stagnation window starts there)
+        self.best = None  # (xi, F, rho, W) of the best iterate before a restart
         self.deadline = None if o["time_limit"] is None else t_start + o["time_limit"]
 
     def finish(self, status, message):
         o = self.o
+        if self.restarts:
+            if self.best is not None and self.best[2] < self.rho:
+                self.xi, self.F, self.rho, self.W = self.best
+                message += "; xi is the best iterate (before the last restart)"
+            message += f" ({self.restarts} stagnation restart(s) from perturbations of the best iterate)"
         setup = 0.0 if self.solver is None else self.solver.sdp.setup_seconds
         W = None if self.W is None else (self.W[0] if o["m"] == 1 else tuple(self.W))
         return TuneResult(self.xi.copy(), self.rho, status, message, len(self.history), tuple(self.history),
@@ -646,6 +662,36 @@ class _Outer:
         """True factors at xi, or None if they hold NaN/inf."""
         F = self.factors_of(xi, where)
         return F if all(np.all(np.isfinite(Fj)) for Fj in F) else None
+
+    def stagnated(self) -> bool:
+        """rho fell by less than 1 - _STAGNATION_RATIO over the last _STAGNATION_WINDOW outer iterations."""
+        k = _STAGNATION_WINDOW
+        if len(self.history) - self.restart_from < k or self.restarts >= len(_RESTART_SCALES):
+            return False
+        return self.rho >= self.o["target"] and self.rho > _STAGNATION_RATIO * self.history[-k].rho_start
+
+    def restart(self) -> bool:
+        """Move to a seeded random perturbation of the best iterate (projected); False if its Jacobian is
+        not finite there (the iteration then goes on where it was)."""
+        if self.best is None or self.rho < self.best[2]:
+            self.best = (self.xi.copy(), self.F, self.rho, self.W)
+        xb = self.best[0]
+        rng = np.random.default_rng(self.o["seed"] + 7919 * (self.restarts + 1))
+        z = rng.standard_normal(xb.size)
+        z /= np.linalg.norm(z)
+        length = _RESTART_SCALES[self.restarts] * max(1.0, float(np.linalg.norm(xb)))
+        self.restarts += 1
+        self.restart_from = len(self.history)
+        x = self.point(xb + length * z)
+        F = self.evaluate(x, f"the stagnation restart {self.restarts}")
+        if F is None:
+            return False
+        self.xi, self.F, self.rho, self.W = x, F, spectral_radius(product(F)), None
+        self.radius, self.step_scale = math.inf, None
+        if self.o["verbose"]:
+            print(f"[bmi] stagnation restart {self.restarts}: perturbation of length {length:.3g} of the best iterate "
+                  f"(rho {self.best[2]:.6g}); rho there {self.rho:.6g}", flush=True)
+        return True
 
     def phase0(self, S, bmi_deadline):
         """Phase 0 (:mod:`bmi_tuner.start`) while rho(A) is above the target: lower rho(A_hat) to just below it."""
@@ -760,6 +806,8 @@ def _run(factors_of, sens_of, xi, o, t_start) -> TuneResult:
     n, p = run.F[0].shape[0], xi.size
     S = None
     for it in range(o["max_iter"]):
+        if run.stagnated() and run.restart():
+            S = None
         if S is None:
             S = sens_of(run.xi, f"xi at iteration {it}")
             if not all(np.all(np.isfinite(Sj)) for Sj in S):

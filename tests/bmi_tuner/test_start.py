@@ -237,3 +237,50 @@ def test_log_volume_moves_a_coalesced_cluster():
     np.testing.assert_allclose(g, [np.trace(np.linalg.solve(J, E[0])), np.trace(np.linalg.solve(J, E[1]))], rtol=1e-8)
     r = lower_radius([J], [E], goal=0.5, restarts=0)
     assert r.reached and r.rho < 0.5
+
+
+def test_stagnation_restart_rule_and_perturbation():
+    """The outer iteration's stagnation rule (rho down by < 1 % over 5 iterations, above the target) and
+    its restart: a seeded perturbation of the best iterate of length 0.01 max(1, ||xi||), projected,
+    with the best iterate kept; three restarts at most."""
+    import time as _time
+
+    from bmi_tuner import algorithm as alg
+    from bmi_tuner.algorithm import IterationRecord, _Outer
+
+    A0 = np.diag([0.9, 0.2])
+
+    def factors(x, where):
+        return [A0 + np.diag([0.01 * float(np.sum(x)), 0.0])]
+
+    o = dict(m=1, target=0.5, time_limit=None, seed=0, verbose=0, progress=None, project=lambda x: np.clip(x, -5, 5))
+    run = _Outer(factors, None, np.full(4, 2.0), o, _time.perf_counter())
+    rho0 = run.rho
+
+    def rec(rho_start, rho):
+        return IterationRecord(len(run.history), rho_start, rho, rho, 0.0, 0.0, 0.0, 0, 0, 0.0, 0.0, "", "local_optimum", np.nan, 0, 1.0)
+
+    for _ in range(4):
+        run.history.append(rec(rho0, rho0))
+    assert not run.stagnated()  # 4 < 5 iterations in the window
+    run.history.append(rec(rho0, rho0))
+    assert run.stagnated()
+    xi_before = run.xi.copy()
+    assert run.restart()
+    step = run.xi - xi_before
+    assert np.linalg.norm(step) == pytest.approx(alg._RESTART_SCALES[0] * np.linalg.norm(xi_before))
+    assert run.best[2] == rho0 and np.array_equal(run.best[0], xi_before)
+    assert not run.stagnated()  # a new window starts at the restart
+    # deterministic: the same seed gives the same perturbation
+    run2 = _Outer(factors, None, np.full(4, 2.0), o, _time.perf_counter())
+    run2.history.extend(run.history)
+    assert run2.restart() and np.array_equal(run2.xi, run.xi)
+    # a result after a restart that ended worse returns the best iterate
+    run.rho = rho0 + 0.05
+    res = run.finish("max_iter", "out of iterations")
+    assert res.spectral_radius == rho0 and np.array_equal(res.xi, xi_before) and "stagnation restart" in res.message
+    # at most len(_RESTART_SCALES) restarts
+    run3 = _Outer(factors, None, np.full(4, 2.0), o, _time.perf_counter())
+    run3.restarts = len(alg._RESTART_SCALES)
+    run3.history.extend([rec(rho0, rho0)] * 5)
+    assert not run3.stagnated()
