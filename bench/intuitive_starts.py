@@ -6,7 +6,7 @@
 
 The starts come from :func:`bmi_tuner.intuitive.intuitive_starts` (the generator ``bench/handover.py``
 scans). Each start is tuned by :func:`bmi_tuner.biped.tune_biped` with its defaults (the paper's
-single Lyapunov matrix, target rho < 0.5, at most ``DEFAULT_MAX_ITER`` = 30 outer iterations, no
+single Lyapunov matrix, target rho < 0.5, at most ``DEFAULT_MAX_ITER`` = 40 outer iterations, no
 hand-chosen trust radius; a start whose decoupling matrices are near-singular along the orbit is first
 moved to the nearest well-conditioned one, :mod:`bmi_tuner.conditioning`) and its outcome written to ``--dir`` as one JSON file per start, so an interrupted run resumes where it
 stopped (finished starts are skipped). ``--report`` aggregates the directory: a table (start, rho(A(xi0)),

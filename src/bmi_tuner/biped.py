@@ -46,8 +46,9 @@ DEFAULT_KAPPA = 1e6
 #: The iterates of :func:`tune_biped` keep cond(D) <= this factor times its ``max_condition`` (the start's bound).
 TUNE_CONDITION_FACTOR = 3.0
 #: Outer iterations of :func:`tune_biped` and ``bmi-tune``: the nominal start needs 3; starts a hundred
-#: times more unstable (bench/intuitive_starts.py) lower rho by a factor 2-3 per iteration and need 10-20.
-DEFAULT_MAX_ITER = 30
+#: times more unstable (bench/intuitive_starts.py) lower rho by a factor 2-3 per iteration and need 10-25,
+#: and start 24 reaches the target in 32 (its stagnation restart comes at iteration 29).
+DEFAULT_MAX_ITER = 40
 
 
 @dataclass

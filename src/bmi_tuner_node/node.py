@@ -77,7 +77,7 @@ class BmiTunerNode(Node):
     ``gait_file`` (path; empty: the shipped gait; ``tune`` only), ``tune_after_steps`` (int >= 0, 0),
     ``targets`` (string array, the two controllers), ``service_timeout`` (s, 30), ``call_timeout``
     (s per service call, 5), ``result_file`` (path, empty: none), ``exit_after_push`` (bool, true),
-    ``tune.k0`` (1/s^2, 900), ``tune.k1`` (1/s, 60), ``tune.max_iter`` (30), ``tune.target`` (0.5),
+    ``tune.k0`` (1/s^2, 900), ``tune.k1`` (1/s, 60), ``tune.max_iter`` (40), ``tune.target`` (0.5),
     ``tune.refine`` (bool, true), ``tune.refine_time`` (s, 400).
 
     Raises
