@@ -237,7 +237,7 @@ def tune_biped(
         xi_start = repair.xi
         if repair.repaired and verbose:
             print(f"[bmi] {repair.describe()}", flush=True)
-    rho_start = rho0 if xi_start is xi0 or not repair.repaired else bj.spectral_radius(xi_start)
+    rho_start = bj.spectral_radius(xi_start) if repair is not None and repair.repaired else rho0
     # bmi_time_limit=None: a wall-time cap would make the iterates depend on the machine's load; each
     # BMI is still bounded by max_inner SDPs (30), ~0.5-4 s here.
     opts = dict(w=w, max_iter=max_iter, target=target, progress=progress, verbose=verbose,

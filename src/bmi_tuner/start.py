@@ -52,6 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .linalg import product
+
 #: Weak Wolfe constants (Armijo c1, curvature c2) of Lewis & Overton's line search.
 _WOLFE_C1, _WOLFE_C2 = 1e-4, 0.9
 #: Bisection/doubling steps of one line search before it gives up (a nonsmooth kink).
@@ -130,9 +132,7 @@ class LinearizedRadius:
         """``(rho, grad)``; ``(inf, 0)`` where the eigenvectors are numerically dependent."""
         self.evaluations += 1
         mats = self.matrices(d)
-        P = mats[0]
-        for M in mats[1:]:
-            P = M @ P
+        P = product(mats)
         lam, VR = np.linalg.eig(P)
         if not np.all(np.isfinite(lam)):
             return math.inf, np.zeros(self.p)
@@ -180,9 +180,7 @@ class LinearizedUnstableVolume(LinearizedRadius):
 
         self.evaluations += 1
         mats = self.matrices(d)
-        P = mats[0]
-        for M in mats[1:]:
-            P = M @ P
+        P = product(mats)
         if not np.all(np.isfinite(P)):
             return math.inf, np.zeros(self.p)
         g = self.g
