@@ -1,14 +1,24 @@
-"""The ``foxglove_bridge`` node: serve the running graph live over the Foxglove WebSocket protocol.
+"""The live view: serve the running graph over the Foxglove WebSocket protocol, from the recorder or a bridge.
 
-Command line (``biped-run --foxglove [PORT]`` and ``run_walking.sh --foxglove [PORT]`` start it; or
-``python -m biped_bag.live_view``)::
+Two ways to serve it, one server (:class:`FoxgloveSink`, on ``foxglove-sdk``):
+
+* **From the recorder** (:class:`LiveFeed`; ``biped-recorder --foxglove PORT``, what ``biped-run
+  --foxglove`` starts when the run records a bag, the default). The recorder already has a reliable
+  subscription to every topic and receives every message; each message it writes to the bag is also
+  offered to the live view, which keeps it only if a client watches its channel (one set lookup
+  otherwise) and sends the newest message of each watched channel ``--max-rate`` times a second from a
+  thread of its own. No DDS reader and no process is added to the graph.
+* **As a bridge** (the ``foxglove_bridge`` node below; ``biped-run --foxglove --no-bag``, or stand-alone
+  on a graph that someone else records), with its own on-demand subscriptions.
+
+Command line of the bridge (``python -m biped_bag.live_view``)::
 
     python -m biped_bag.live_view [--port 8765] [--host 127.0.0.1] [--wall-time] [--ros-args ...]
 
 Then open Foxglove (the desktop app or the web app), "Open connection" -> "Foxglove WebSocket",
 ``ws://localhost:8765`` (``docs/bags.md``); ``ros2_ws/foxglove_layout.json`` is the layout for it.
 
-It is the recorder (:class:`biped_bag.recorder.Recorder`: the same graph polling, raw subscriptions and
+The bridge is the recorder (:class:`biped_bag.recorder.Recorder`: the same graph polling, raw subscriptions and
 sim-time stamps; its subscriptions best effort, so that a slow viewer never makes the graph's reliable
 publishers wait) with a Foxglove server in place of the bag writer
 (:class:`FoxgloveSink`, on ``foxglove-sdk``): every topic of the graph becomes a channel whose schema is
@@ -37,7 +47,8 @@ import os
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from collections import deque
+from typing import Any, Callable, Sequence
 
 from biped_bag.format import SCHEMA_ENCODING, SERIALIZATION_FORMAT, message_definition
 
@@ -82,6 +93,11 @@ class FoxgloveSink:
         self._lock = threading.Lock()
         #: channel id -> ids of the clients subscribed to it (updated by the server's thread)
         self._clients: dict[int, set[int]] = {}
+        #: channel id -> key (the index :meth:`add_topic` returned)
+        self._key_of: dict[int, int] = {}
+        #: keys of the channels at least one client is subscribed to; replaced (never mutated) by the
+        #: server's thread, so a reader on another thread tests membership without a lock
+        self.watched: frozenset[int] = frozenset()
         try:
             self._server = foxglove.start_server(name="biped graph", host=host, port=int(port), server_listener=_Listener(self))
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
@@ -99,16 +115,19 @@ class FoxgloveSink:
         """A channel for topic ``name`` (schema ``type_name`` in ``ros2msg``, messages in ``cdr``); returns its key."""
         fg = self._foxglove
         schema = fg.Schema(name=type_name, encoding=SCHEMA_ENCODING, data=message_definition(type_name).encode("utf-8"))
-        self._channels.append(fg.Channel(name, schema=schema, message_encoding=SERIALIZATION_FORMAT))
+        channel = fg.Channel(name, schema=schema, message_encoding=SERIALIZATION_FORMAT)
+        self._channels.append(channel)
         self._next_ns.append(0)
-        return len(self._channels) - 1
+        key = len(self._channels) - 1
+        with self._lock:
+            self._key_of[channel.id()] = key
+            self._update_watched()  # a client may have subscribed between the advertisement and now
+        return key
 
     def wanted(self, key: int) -> bool:
         """At least one client is subscribed to the channel of topic ``key`` (the recorder, in on-demand
         mode, keeps a ROS subscription to the topic exactly while this holds)."""
-        cid = self._channels[key].id()
-        with self._lock:
-            return bool(self._clients.get(cid))
+        return key in self.watched
 
     def subscribed_channels(self) -> dict[str, int]:
         """``{topic: number of clients subscribed}`` for the channels with at least one."""
@@ -123,6 +142,11 @@ class FoxgloveSink:
                 clients.add(client_id)
             else:
                 clients.discard(client_id)
+            self._update_watched()
+
+    def _update_watched(self) -> None:
+        """Recompute :attr:`watched` (called with the lock held)."""
+        self.watched = frozenset(self._key_of[cid] for cid, c in self._clients.items() if c and cid in self._key_of)
 
     def active(self, key: int) -> bool:
         """A client is subscribed to topic ``key`` (the recorder skips the message otherwise)."""
@@ -163,6 +187,140 @@ class _Listener:
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         self._sink._client_subscribed(client.id, channel.id, False)
+
+
+#: s a :class:`LiveFeed` thread sleeps while no client watches any channel (how soon a new viewer's first
+#: message can go out; 10 wake-ups a second of an idle thread).
+IDLE_WAIT = 0.1
+#: s between two sends of a :class:`LiveFeed` at ``max_rate`` 0 (every message, in batches).
+EVERY_MESSAGE_PERIOD = 0.01
+#: messages a :class:`LiveFeed` at ``max_rate`` 0 holds for a sink that does not keep up; the oldest
+#: beyond go (the bag has them all).
+EVERY_MESSAGE_BACKLOG = 10_000
+#: s :meth:`LiveFeed.close` waits for its thread (a sink whose write blocks does not hold up the bag).
+CLOSE_TIMEOUT = 2.0
+
+
+class LiveFeed:
+    """The recorder's writer when the recorder also serves the live view (``biped-recorder --foxglove``).
+
+    Every message goes to the bag writer first, exactly as without a live view; then, if a client watches
+    its channel (one lookup in the sink's :attr:`FoxgloveSink.watched` set, the whole cost when nobody
+    watches), it is kept as the channel's newest message (a dict store, replacing the one before). A thread
+    of the feed sends the newest message of every watched channel ``max_rate`` times a second of wall
+    time (newest wins: a 1 kHz topic viewed at 100 Hz sends every tenth message or so, never a backlog,
+    with at most 1 / max_rate s of delay), at the log time the recorder gave it (the sim time in a
+    sim-time recording). So the recorder's executor thread never calls into the WebSocket server: a sink
+    that is slow, blocks or raises delays or loses only what the viewers see, never a bag message. The
+    first error of the sink is reported (``report``), the others are only counted (:attr:`errors`).
+
+    Parameters
+    ----------
+    bag : biped_bag.writer.BagWriter
+        The bag; closed by the caller (after :meth:`close`).
+    sink : FoxgloveSink
+        Or any object with ``add_topic(name, type_name) -> key``, a ``watched`` set of keys and
+        ``write(key, log_time_ns, data)``, ``close()``.
+    max_rate : float
+        Hz of wall time per channel (0: every message, sent in batches every
+        :data:`EVERY_MESSAGE_PERIOD` s, the oldest beyond :data:`EVERY_MESSAGE_BACKLOG` dropped).
+    report : callable of str, optional
+        Where the sink's first error goes (default: a line on stderr).
+    """
+
+    def __init__(self, bag: Any, sink: Any, max_rate: float = DEFAULT_MAX_RATE, report: Callable[[str], None] | None = None):
+        if not (math.isfinite(max_rate) and max_rate >= 0):
+            raise LiveViewError(f"--max-rate must be a finite number >= 0 Hz (0: every message), got {max_rate!r}")
+        self._bag = bag
+        self._bag_write = bag.write
+        self._sink = sink
+        self.bag_dir = bag.bag_dir
+        self.max_rate = float(max_rate)
+        self._period = 1.0 / max_rate if max_rate > 0 else EVERY_MESSAGE_PERIOD
+        #: key -> (log time, bytes) of the newest message of each watched channel not yet sent (max_rate > 0)
+        self._newest: dict[int, tuple[int, bytes]] = {}
+        #: (key, log time, bytes) of every watched message not yet sent (max_rate 0)
+        self._every: deque | None = deque(maxlen=EVERY_MESSAGE_BACKLOG) if max_rate == 0 else None
+        self._names: dict[str, int] = {}
+        self._report = report or (lambda text: print(f"[recorder] {text}", file=sys.stderr, flush=True))
+        #: messages the sink accepted, and the calls that raised
+        self.sent = 0
+        self.errors = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
+        self._thread.start()
+
+    def add_topic(self, name: str, type_name: str, offered_qos_profiles: Sequence[dict] = ()) -> int:
+        """The topic in the bag and a channel for it in the sink, under one key."""
+        if name in self._names:
+            return self._names[name]
+        key = self._bag.add_topic(name, type_name, offered_qos_profiles)
+        sink_key = self._sink.add_topic(name, type_name)
+        if sink_key != key:
+            raise LiveViewError(f"topic {name}: bag key {key} but live-view key {sink_key}; give LiveFeed a fresh "
+                                "bag writer and sink (every topic must be added through the feed)")
+        self._names[name] = key
+        return key
+
+    def write(self, key: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None, sequence: int = 0,
+              receive_ns: int | None = None) -> None:
+        """Record one message (:meth:`biped_bag.writer.BagWriter.write`) and, if a client watches its channel,
+        keep it for the viewers."""
+        self._bag_write(key, log_time_ns, data, publish_time_ns, sequence, receive_ns)
+        if key in self._sink.watched:
+            if self._every is None:
+                self._newest[key] = (log_time_ns, data)
+            else:
+                self._every.append((key, log_time_ns, data))
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self._sink.watched and not self._newest and not self._every:
+                self._stop.wait(IDLE_WAIT)
+                continue
+            self._stop.wait(self._period)
+            self._send_pending()
+
+    def _send_pending(self) -> None:
+        """Hand what is pending to the sink (pop by pop: a message stored meanwhile waits for the next round)."""
+        if self._every is None:
+            for key in list(self._newest):
+                item = self._newest.pop(key, None)
+                if item is not None:
+                    self._send(key, *item)
+        else:
+            every = self._every
+            while every:
+                self._send(*every.popleft())
+
+    def _send(self, key: int, log_time_ns: int, data: bytes) -> None:
+        try:
+            self._sink.write(key, log_time_ns, data)
+            self.sent += 1
+        except Exception as exc:  # noqa: BLE001 - a viewer's failure must never reach the recording
+            self.errors += 1
+            if self.errors == 1:
+                self._report(f"live view: sending to the viewers failed ({type(exc).__name__}: {exc}); the bag is "
+                             "not affected, further errors are counted, not reported")
+
+    def summary(self) -> str:
+        """One line: what went to the viewers."""
+        how = f"the newest of each watched channel at {self.max_rate:g} Hz" if self.max_rate else "every message"
+        errors = f", {self.errors} failed sends" if self.errors else ""
+        return f"live view: {self.sent} messages sent ({how}){errors}"
+
+    def close(self) -> None:
+        """Stop the thread (waiting at most :data:`CLOSE_TIMEOUT` s for a blocked sink) and close the sink;
+        the bag is left to the caller."""
+        self._stop.set()
+        self._thread.join(CLOSE_TIMEOUT)
+        if self._thread.is_alive():
+            self._report(f"live view: the sink did not return within {CLOSE_TIMEOUT:g} s; closing it anyway "
+                         "(the bag is not affected)")
+        try:
+            self._sink.close()
+        except Exception as exc:  # noqa: BLE001
+            self._report(f"live view: closing the server failed ({type(exc).__name__}: {exc})")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,7 +6,7 @@ Command line (console script ``biped-recorder``, or ``python -m biped_bag.record
                    [--compression {zstd,lz4,none}] [--chunk-size BYTES] [--flush-period S]
                    [--depth N] [--poll-period S] [--no-parameter-snapshot] [--snapshot-timeout S]
                    [--use-sim-time] [--max-duration S] [--executor {events,single}] [--stats]
-                   [--ros-args ...]
+                   [--foxglove [PORT] [--foxglove-host HOST] [--max-rate HZ]] [--ros-args ...]
 
 ``DIR`` must not exist (or be empty). The node is called ``recorder`` (``--ros-args -r __node:=NAME``
 renames it). It stops and finalizes the bag on SIGINT or SIGTERM (or after ``--max-duration``); exit
@@ -34,6 +34,16 @@ What it does
   stamp), and for a message without one (``/rosout``, ``/parameter_events``, the snapshot) the latest
   ``/clock`` received (0 before the first). ``biped-bag info`` then shows the sim-time duration and
   Foxglove plots on sim time; publish time = log time.
+
+Live view
+---------
+``--foxglove [PORT]`` (8765; ``biped-run --foxglove`` passes it when the run records a bag) also serves
+the graph over the Foxglove WebSocket protocol from this process (:class:`biped_bag.live_view.LiveFeed`):
+every recorded topic is a channel with its ``ros2msg`` schema, and each message the recorder writes to the
+bag is also offered to the viewers, at its log time (sim time with ``--use-sim-time``), the newest of each
+watched channel ``--max-rate`` times a second (100; 0: every message). It adds no DDS reader: the viewers
+get what the recorder receives anyway. A viewer never holds up or loses a bag message (the sends run on a
+thread of their own; see :class:`~biped_bag.live_view.LiveFeed`).
 
 Initial parameter values
 ------------------------
@@ -570,6 +580,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="rclpy executor: 'events' (rclpy.experimental.EventsExecutor, fastest) or 'single' (SingleThreadedExecutor)",
     )
     p.add_argument("--stats", action="store_true", help="print writer statistics as one JSON line on stdout at exit")
+    from biped_bag.live_view import DEFAULT_HOST, DEFAULT_MAX_RATE, DEFAULT_PORT
+
+    p.add_argument("--foxglove", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                   help=f"also serve the recorded topics live over the Foxglove WebSocket protocol on PORT ({DEFAULT_PORT}; "
+                        "0: any free port); open ws://localhost:PORT in Foxglove")
+    p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
+                   help=f"with --foxglove: interface to bind ({DEFAULT_HOST}; 0.0.0.0 serves other machines)")
+    p.add_argument("--max-rate", type=float, default=DEFAULT_MAX_RATE, metavar="HZ",
+                   help=f"with --foxglove: the newest message of each viewed topic goes to the viewers this many times a "
+                        f"second of wall time ({DEFAULT_MAX_RATE:g}; 0: every message); the bag gets every message")
     return p
 
 
@@ -595,17 +615,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.validate()
         if args.max_duration is not None and not args.max_duration > 0:
             raise BagArgumentError(f"--max-duration must be > 0 s, got {args.max_duration}")
-        writer = BagWriter(args.bag, compression=args.compression, chunk_size=args.chunk_size, flush_period=args.flush_period,
-                           custom_data={LOG_CLOCK_KEY: "sim" if args.use_sim_time else "wall"})
+        if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+            raise BagArgumentError(f"--foxglove PORT must be 0..65535, got {args.foxglove}")
+        if not (math.isfinite(args.max_rate) and args.max_rate >= 0):
+            raise BagArgumentError(f"--max-rate must be a finite number >= 0 Hz (0: every message), got {args.max_rate!r}")
+        sink = None
+        if args.foxglove is not None:  # the server first: a port in use fails before the bag directory exists
+            from biped_bag.live_view import FoxgloveSink, LiveViewError
+
+            try:
+                sink = FoxgloveSink(args.foxglove, args.foxglove_host, 0.0)  # the feed keeps the rate
+            except LiveViewError as exc:
+                raise BagArgumentError(str(exc)) from None
+        try:
+            writer = BagWriter(args.bag, compression=args.compression, chunk_size=args.chunk_size,
+                               flush_period=args.flush_period, custom_data={LOG_CLOCK_KEY: "sim" if args.use_sim_time else "wall"})
+        except BaseException:
+            if sink is not None:
+                sink.close()
+            raise
     except (BagArgumentError, BagExistsError, OSError) as exc:
         print(f"biped-recorder: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
+    feed = None
+    if sink is not None:
+        from biped_bag.live_view import LiveFeed
+
+        feed = LiveFeed(writer, sink, args.max_rate)
+        print(f"[recorder] serving the graph on ws://{args.foxglove_host}:{sink.port} (Foxglove: Open connection -> "
+              f"Foxglove WebSocket)", file=sys.stderr, flush=True)
 
     rclpy.init(args=["biped-recorder", *argv])
     node = None
     executor = None
     try:
-        node = Recorder(writer, options, use_message_info=args.executor != "events")
+        node = Recorder(writer if feed is None else feed, options, use_message_info=args.executor != "events")
         if args.executor == "events":
             from rclpy.experimental import EventsExecutor
 
@@ -625,6 +669,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             node.stop()
+        if feed is not None:
+            feed.close()
+            print(f"[recorder] {feed.summary()}", file=sys.stderr, flush=True)
         info = writer.close()
         if node is not None:
             counts = ", ".join(f"{t.name}: {t.message_count}" for t in info.topics)
