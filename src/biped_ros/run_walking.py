@@ -171,14 +171,17 @@ def extra_processes(args) -> list[tuple[str, list[str]]]:
 
     Started before the nodes and stopped after them; the simulator waits until each of them in
     :data:`GATING_EXTRAS` subscribes to every topic of the graph. Today: the bag recorder (unless
-    ``--no-bag``) and the live view (``--foxglove``; not gating: it subscribes to a topic only while a
-    Foxglove client watches it).
+    ``--no-bag``; with ``--foxglove`` it also serves the live view) and, for ``--foxglove --no-bag``, the
+    live-view bridge (not gating: it subscribes to a topic only while a Foxglove client watches it).
     """
     out = []
+    live = getattr(args, "foxglove", None)
     if args.bag:
         clock = ["--use-sim-time"] if bag_clock(args) == "sim" else []
-        out.append((RECORDER_NODE, [sys.executable, "-m", RECORDER_MODULE, "--bag", str(args.bag), *clock]))
-    if getattr(args, "foxglove", None) is not None:
+        # the recorder serves the live view itself: it receives every message anyway (no extra DDS reader)
+        view = ["--foxglove", str(live)] if live is not None else []
+        out.append((RECORDER_NODE, [sys.executable, "-m", RECORDER_MODULE, "--bag", str(args.bag), *clock, *view]))
+    elif live is not None:
         wall = [] if bag_clock(args) == "sim" else ["--wall-time"]
         out.append((LIVE_VIEW_NODE, [sys.executable, "-m", LIVE_VIEW_MODULE, "--port", str(args.foxglove), *wall]))
     return out
