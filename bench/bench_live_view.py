@@ -2,23 +2,32 @@
 ``--foxglove`` and a viewer, alternated in rounds.
 
     python bench/bench_live_view.py [--pairs 3] [--steps 6] [--port 8799] [--topics /biped/state /biped/markers]
-                                    [--json ros2_ws/out/live_view.json]
+                                    [--path recorder|bridge] [--json ros2_ws/out/live_view.json]
 
 Each round (``--pairs``) runs the same walk three times, in random order: plain; with ``--foxglove PORT`` and
-no client ("idle": the bridge advertises every topic but, subscribing on demand, has no ROS subscription);
-with ``--foxglove PORT`` and a real client (``websockets`` speaking the Foxglove protocol, a thread of this
-process) subscribed to ``--topics`` (default ``/biped/state`` and ``/biped/markers``, what the shipped
-Foxglove layout's 3D panel and plots need; ``all``: every advertised channel) and draining the messages.
-The figures are, per round and against that round's plain run (the runs of a round see about the same
-machine load), the ratio of the loop's wall seconds per sim second (``RunSummary.wall_per_sim``, discovery
-excluded) and, steadier on a shared machine, of the CPU seconds the whole run used (biped-run and every
-node, ``RUSAGE_CHILDREN``) per sim second; then their medians over the rounds. The client is not counted.
-``--no-bag`` in all runs, so only the live view differs. The JSON records the load average before and after
-every run. On a shared machine the lockstep graph's own CPU per sim second moves with the load (contention
-costs spinning and switching), so the bench also samples the bridge process's own CPU time (``/proc``,
-every 0.2 s until it exits) and gives it as a share of the plain run's CPU: the bridge's work, which the
-load does not inflate much. What it does not count: the extra DDS send in the publishers for a
-subscribed topic (in the "client" run's total, not in the bridge's share).
+no client ("idle"); with ``--foxglove PORT`` and a real client (``websockets`` speaking the Foxglove protocol,
+a thread of this process) subscribed to ``--topics`` (default ``/biped/state`` and ``/biped/markers``, what
+the shipped Foxglove layout's 3D panel and plots need; ``all``: every advertised channel) and draining the
+messages. ``--path`` says which live view is measured:
+
+* ``recorder`` (the default; what ``biped-run --foxglove`` does when it records a bag): every run records a
+  bag (into a temporary directory), and with ``--foxglove`` the recorder serves the live view itself
+  (:class:`biped_bag.live_view.LiveFeed`): no process and no DDS reader is added.
+* ``bridge``: every run ``--no-bag``, and ``--foxglove`` starts the separate bridge process
+  (``python -m biped_bag.live_view``, subscribing on demand; what ``--foxglove --no-bag`` does).
+
+So in both only the live view differs between the three runs of a round. The figures are, per round and
+against that round's plain run (the runs of a round see about the same machine load), the ratio of the
+loop's wall seconds per sim second (``RunSummary.wall_per_sim``, discovery excluded) and, steadier on a
+shared machine, of the CPU seconds the whole run used (biped-run and every node, ``RUSAGE_CHILDREN``) per
+sim second; then their medians over the rounds. The client is not counted. The JSON records the load
+average before and after every run. On a shared machine the lockstep graph's own CPU per sim second moves
+with the load (contention costs spinning and switching), so the bench also samples the CPU time of the
+process that serves the view (``/proc``, every 0.2 s until it exits): the bridge's, as a share of the plain
+run's CPU; or the recorder's, in every run, and what the live view adds to it (its CPU per sim second minus
+the plain run's recorder's), as a share of the plain run's CPU. What it does not count: for the bridge, the
+extra DDS send in the publishers for a subscribed topic (in the "client" run's total, not in the bridge's
+share).
 """
 
 from __future__ import annotations
@@ -118,19 +127,23 @@ def _cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / _TICK
 
 
-class BridgeCpu(threading.Thread):
-    """Samples the CPU time of biped-run's live-view child every 0.2 s until it exits: its last sample is the
-    bridge's own CPU (short by at most its last 0.2 s, the shutdown)."""
+#: ``--path``: the module of the process that serves the live view (whose CPU is sampled).
+VIEW_MODULES = {"recorder": "biped_bag.recorder", "bridge": "biped_bag.live_view"}
 
-    def __init__(self, parent: int, stop: threading.Event):
+
+class ViewCpu(threading.Thread):
+    """Samples the CPU time of biped-run's child running ``module`` every 0.2 s until it exits: its last
+    sample is that process's own CPU (short by at most its last 0.2 s, the shutdown)."""
+
+    def __init__(self, parent: int, stop: threading.Event, module: str):
         super().__init__(daemon=True)
-        self.parent, self.stop, self.cpu_s = parent, stop, None
+        self.parent, self.stop, self.module, self.cpu_s = parent, stop, module, None
 
     def run(self) -> None:
         pid = None
         while not self.stop.is_set():
             if pid is None:
-                found = _children_matching(self.parent, "biped_bag.live_view")
+                found = _children_matching(self.parent, self.module)
                 pid = found[0] if found else None
             if pid is not None:
                 c = _cpu_s(pid)
@@ -144,10 +157,13 @@ class BridgeCpu(threading.Thread):
 CONFIGS = (("plain", False, False), ("idle", True, False), ("client", True, True))
 
 
-def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None = None, client_on: bool = False) -> dict:
+def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None = None, client_on: bool = False,
+            path: str = "recorder") -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         summary = Path(tmp) / "summary.json"
-        argv = [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(steps), "--no-bag", "--summary", str(summary)]
+        bag = ["--bag", str(Path(tmp) / "bag")] if path == "recorder" else ["--no-bag"]
+        argv = [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(steps), *bag, "--summary", str(summary)]
+        sampled = path == "recorder" or port is not None  # the recorder runs in every run, the bridge with --foxglove
         stop = threading.Event()
         client = None
         if port is not None:
@@ -161,12 +177,12 @@ def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None 
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         for attempt in range(3):  # a run killed by a signal from outside (another session's cleanup) is run again
             proc = subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            sampler = BridgeCpu(proc.pid, threading.Event())
-            if port is not None:
+            sampler = ViewCpu(proc.pid, threading.Event(), VIEW_MODULES[path])
+            if sampled:
                 sampler.start()
             stdout, stderr = proc.communicate(timeout=1800)
             sampler.stop.set()
-            if port is not None:
+            if sampled:
                 sampler.join(5)
             r = subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
             if r.returncode >= 0:
@@ -184,8 +200,8 @@ def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None 
     out = {"foxglove": port is not None, "client": client is not None, "ticks": s["ticks"], "sim_time_s": s["sim_time"],
            "wall_time_s": s["wall_time"], "wall_per_sim": s["wall_time"] / s["sim_time"], "process_wall_s": total,
            "cpu_s": cpu, "cpu_per_sim": cpu / s["sim_time"], "load_avg_1min": [load0, os.getloadavg()[0]]}
-    if port is not None:
-        out.update(bridge_cpu_s=sampler.cpu_s, bridge_cpu_per_sim=(sampler.cpu_s or 0.0) / s["sim_time"])
+    if sampled:
+        out.update(view_process=VIEW_MODULES[path], view_cpu_s=sampler.cpu_s, view_cpu_per_sim=(sampler.cpu_s or 0.0) / s["sim_time"])
     if client is not None:
         out.update(client_messages=client.messages, client_channels=client.channels, client_error=client.error)
     return out
@@ -204,6 +220,9 @@ def main(argv=None) -> int:
     ap.add_argument("--port", type=int, default=8799, help="port of the live view (8799)")
     ap.add_argument("--topics", nargs="+", default=["/biped/state", "/biped/markers"], metavar="TOPIC",
                     help="topics the client subscribes to ('all': every channel; default /biped/state /biped/markers)")
+    ap.add_argument("--path", choices=sorted(VIEW_MODULES), default="recorder",
+                    help="which live view: 'recorder' (runs record a bag, the recorder serves the view; default) or "
+                         "'bridge' (runs --no-bag, the separate bridge process serves it)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "34")), help="ROS_DOMAIN_ID ($ROS_DOMAIN_ID or 34)")
     ap.add_argument("--json", metavar="PATH", default=str(DEFAULT_JSON), help=f"results file ({DEFAULT_JSON.relative_to(REPO)})")
     args = ap.parse_args(argv)
@@ -213,14 +232,14 @@ def main(argv=None) -> int:
     rng = random.Random(0)
     load_start = os.getloadavg()
     meta = run_meta(command=" ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
-                    load_avg_start=load_start, steps=args.steps, client_topics=topics or "all")  # the code that runs: at the start
+                    load_avg_start=load_start, steps=args.steps, client_topics=topics or "all", path=args.path)  # the code that runs: at the start
     rounds = []
     for i in range(args.pairs):
         order = list(CONFIGS)
         rng.shuffle(order)
         runs = {}
         for name, live, client_on in order:
-            r = one_run(args.steps, args.port if live else None, args.domain, topics, client_on)
+            r = one_run(args.steps, args.port if live else None, args.domain, topics, client_on, args.path)
             runs[name] = r
             extra = f", client got {r['client_messages']} messages on {r['client_channels']} channels" if client_on else ""
             print(f"  round {i + 1}: {name:6s}: {r['wall_per_sim']:.2f} wall s, {r['cpu_per_sim']:.2f} CPU s per sim s "
@@ -228,23 +247,27 @@ def main(argv=None) -> int:
         for name in ("idle", "client"):
             runs[f"{name}_ratio"] = runs[name]["wall_per_sim"] / runs["plain"]["wall_per_sim"]
             runs[f"{name}_cpu_ratio"] = runs[name]["cpu_per_sim"] / runs["plain"]["cpu_per_sim"]
-            # the bridge's own CPU against the plain run's: what it adds whatever the load does to the graph
-            runs[f"{name}_bridge_cpu_share"] = runs[name]["bridge_cpu_per_sim"] / runs["plain"]["cpu_per_sim"]
+            # the serving process's own CPU (bridge: all of it; recorder: what the view adds to it) against the
+            # plain run's total: what the view costs whatever the load does to the graph
+            base = runs["plain"]["view_cpu_per_sim"] if args.path == "recorder" else 0.0
+            runs[f"{name}_view_cpu_share"] = (runs[name]["view_cpu_per_sim"] - base) / runs["plain"]["cpu_per_sim"]
         rounds.append(runs)
-        print(f"  round {i + 1}: idle wall ratio {runs['idle_ratio']:.3f}, CPU {runs['idle_cpu_ratio']:.3f}, bridge "
-              f"{runs['idle']['bridge_cpu_per_sim']:.3f} CPU s per sim s; client wall ratio {runs['client_ratio']:.3f}, "
-              f"CPU {runs['client_cpu_ratio']:.3f}, bridge {runs['client']['bridge_cpu_per_sim']:.3f} CPU s per sim s", flush=True)
+        print(f"  round {i + 1}: idle wall ratio {runs['idle_ratio']:.3f}, CPU {runs['idle_cpu_ratio']:.3f}, {args.path} "
+              f"{runs['idle']['view_cpu_per_sim']:.3f} CPU s per sim s; client wall ratio {runs['client_ratio']:.3f}, "
+              f"CPU {runs['client_cpu_ratio']:.3f}, {args.path} {runs['client']['view_cpu_per_sim']:.3f} CPU s per sim s"
+              + (f" (plain: {runs['plain']['view_cpu_per_sim']:.3f})" if args.path == "recorder" else ""), flush=True)
     doc = {"meta": {**meta, "load_avg_end": os.getloadavg()}, "rounds": rounds}
-    for key in ("idle_ratio", "idle_cpu_ratio", "idle_bridge_cpu_share", "client_ratio", "client_cpu_ratio", "client_bridge_cpu_share"):
+    for key in ("idle_ratio", "idle_cpu_ratio", "idle_view_cpu_share", "client_ratio", "client_cpu_ratio", "client_view_cpu_share"):
         doc[key] = _spread([r[key] for r in rounds])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
     print(f"live view, with / without, median of {len(rounds)} rounds (min..max), load average {load_start[0]:.1f} -> "
           f"{os.getloadavg()[0]:.1f}:")
+    what = "the bridge's own CPU" if args.path == "bridge" else "what the view adds to the recorder's CPU"
     for name in ("idle", "client"):
-        w, c, b = doc[f"{name}_ratio"], doc[f"{name}_cpu_ratio"], doc[f"{name}_bridge_cpu_share"]
+        w, c, b = doc[f"{name}_ratio"], doc[f"{name}_cpu_ratio"], doc[f"{name}_view_cpu_share"]
         print(f"  {name:6s}: wall {w['median']:.3f} ({w['min']:.3f}..{w['max']:.3f}), CPU {c['median']:.3f} ({c['min']:.3f}..{c['max']:.3f}); "
-              f"the bridge's own CPU {100 * b['median']:.1f} % of the plain run's ({100 * b['min']:.1f}..{100 * b['max']:.1f})")
+              f"{what} {100 * b['median']:.1f} % of the plain run's ({100 * b['min']:.1f}..{100 * b['max']:.1f})")
     print(f"wrote {args.json}")
     return 0
 

@@ -1,8 +1,11 @@
-"""The live view (``python -m biped_bag.live_view``, what ``biped-run --foxglove`` starts): a real WebSocket
-client speaking the Foxglove protocol (``websockets``) connects, finds /biped/state and /biped/markers
-advertised with their ros2msg schemas, subscribes, and decodes the CDR payloads it receives, stamped with
-the messages' sim time. And the bridge subscribes on demand, as foxglove_bridge does: every topic is
-advertised, but a topic has the bridge's ROS subscription only while a client is subscribed to its channel."""
+"""The live view, both ways ``biped-run --foxglove`` serves it: from the recorder (``biped-recorder
+--foxglove``, when the run records a bag) and as a bridge (``python -m biped_bag.live_view``, ``--no-bag``).
+A real WebSocket client speaking the Foxglove protocol (``websockets``) connects, finds /biped/state and
+/biped/markers advertised with their ros2msg schemas, subscribes, and decodes the CDR payloads it receives,
+stamped with the messages' sim time. The recorder's live view adds no DDS reader and never costs the bag a
+message (a sink that raises or blocks included). The bridge subscribes on demand, as foxglove_bridge does:
+every topic is advertised, but a topic has the bridge's ROS subscription only while a client is subscribed
+to its channel."""
 
 from __future__ import annotations
 
@@ -10,6 +13,8 @@ import asyncio
 import json
 import re
 import struct
+import threading
+import time
 
 import pytest
 
@@ -24,11 +29,16 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
 
 
-def _messages(port: int, topics: list[str], want: int, timeout: float, arrivals: dict | None = None) -> tuple[dict, dict]:
-    """Connect, subscribe to ``topics`` and collect ``want`` message frames per topic: returns
-    ({topic: advertised channel}, {topic: [(log_time_ns, payload), ...]}); ``arrivals`` (if given) gets
-    {topic: [wall time of arrival, s, ...]}."""
+def _messages(port: int, topics: list[str], want: int, timeout: float, arrivals: dict | None = None,
+              done=None) -> tuple[dict, dict]:
+    """Connect, subscribe to ``topics`` and collect ``want`` message frames per topic (or, with ``done``,
+    until ``done(got)`` holds): returns ({topic: advertised channel}, {topic: [(log_time_ns, payload), ...]});
+    ``arrivals`` (if given) gets {topic: [wall time of arrival, s, ...]}."""
     import websockets
+
+    if done is None:
+        def done(got):
+            return all(len(v) >= want for v in got.values())
 
     async def run():
         async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None) as ws:
@@ -38,8 +48,12 @@ def _messages(port: int, topics: list[str], want: int, timeout: float, arrivals:
             by_sub: dict[int, str] = {}
             loop = asyncio.get_running_loop()
             end = loop.time() + timeout
-            while loop.time() < end and any(len(v) < want for v in got.values()):
-                frame = await asyncio.wait_for(ws.recv(), max(0.1, end - loop.time()))
+            while not done(got):
+                assert loop.time() < end, f"timed out after {timeout} s; got {({t: len(v) for t, v in got.items()})}"
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                except asyncio.TimeoutError:
+                    continue  # re-check done(): it may depend on more than the frames
                 if isinstance(frame, str):
                     msg = json.loads(frame)
                     if msg["op"] == "advertise":
@@ -311,3 +325,238 @@ def test_a_bad_max_rate_is_refused_before_the_server_starts(bad):
 
     with pytest.raises(LiveViewError, match="--max-rate must be a finite number >= 0 Hz"):
         FoxgloveSink(port=0, max_rate=bad)
+
+
+# --- the live view served by the recorder (biped-recorder --foxglove) ------------------------------------------
+
+
+def test_the_recorder_serves_the_live_view_and_the_bag_stays_complete(ros, spawn, tmp_path):
+    """``biped-recorder --use-sim-time --foxglove 0 --max-rate 20``: a client gets /biped/state and
+    /biped/markers (schemas, decoded payloads, sim-time log times), the newest message of each channel a few
+    times a second and in the end the very last one; the topic has one reader, the recorder's (the live view
+    adds none); and the bag of the same run holds every message published."""
+    from sensor_msgs.msg import JointState
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from biped_bag.bag import open_bag
+
+    bag_dir = tmp_path / "bag"
+    rec = spawn(["-m", "biped_bag.recorder", "--bag", str(bag_dir), "--use-sim-time", "--foxglove", "0", "--max-rate", "20"])
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", rec.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    node = ros.node("sim_stand_in")
+    state_pub = node.create_publisher(JointState, "/biped/state", 100)
+    marker_pub = node.create_publisher(MarkerArray, "/biped/markers", 100)
+    rec.wait_for_line(r"recording /biped/state", 30)
+    rec.wait_for_line(r"recording /biped/markers", 30)
+    # the recorder is subscribed before the first message, so the bag must hold every one of them
+    from tests.bag.conftest import wait_until
+
+    wait_until(lambda: state_pub.get_subscription_count() == 1 and marker_pub.get_subscription_count() == 1, 30,
+               "the recorder's subscriptions to match")
+
+    stop, finished = threading.Event(), threading.Event()
+    published = {"state": 0, "markers": 0}
+    readers_seen: list[int] = []
+
+    def publish():
+        k = 0
+        while not stop.is_set():
+            k += 1
+            js = JointState(name=["q0", "q1"], position=[float(k), 2.0], velocity=[0.0, -1.0])
+            js.header.stamp.sec, js.header.stamp.nanosec = 5, 1_000_000 * k  # sim time 5 s + k ms
+            state_pub.publish(js)
+            published["state"] = k
+            if k % 10 == 0:
+                m = Marker(ns="segments", id=k, type=Marker.LINE_STRIP)
+                m.header.frame_id = "world"
+                m.header.stamp = js.header.stamp
+                marker_pub.publish(MarkerArray(markers=[m]))
+                published["markers"] = k
+            time.sleep(0.002)
+        finished.set()
+
+    t = threading.Thread(target=publish, daemon=True)
+    t.start()
+
+    def done(got):
+        if not stop.is_set():
+            if len(got["/biped/state"]) >= 5 and len(got["/biped/markers"]) >= 3:
+                readers_seen.append(state_pub.get_subscription_count())  # while a client watches
+                stop.set()
+            return False
+        if not finished.is_set() or not got["/biped/state"] or not got["/biped/markers"]:
+            return False
+        last_state = decode_joint_state(got["/biped/state"][-1][1]).position[0]
+        last_marker = (got["/biped/markers"][-1][0] - 5_000_000_000) // 1_000_000
+        return round(last_state) == published["state"] and last_marker == published["markers"]
+
+    try:
+        channels, got = _messages(port, ["/biped/state", "/biped/markers"], want=0, timeout=120, done=done)
+    finally:
+        stop.set()
+        t.join(5)
+    assert readers_seen == [1], "the live view added a reader to /biped/state"
+    assert channels["/biped/state"]["schema"] == message_definition("sensor_msgs/msg/JointState")
+    assert channels["/biped/markers"]["schemaName"] == "visualization_msgs/msg/MarkerArray"
+    ks = []
+    for log_ns, payload in got["/biped/state"]:
+        view = decode_joint_state(payload)
+        k = round(view.position[0])
+        assert view.name == ["q0", "q1"] and list(view.velocity) == [0.0, -1.0]
+        assert log_ns == 5_000_000_000 + 1_000_000 * k  # the sim time the recorder logs, not the wall clock
+        ks.append(k)
+    assert all(b > a for a, b in zip(ks, ks[1:])), ks  # newest wins: never an older message after a newer one
+    n = published["state"]
+    # at 20 Hz of a topic published at up to 500 Hz, most messages do not go to the viewer (they all go to the bag)
+    assert len(ks) < 0.5 * n, (len(ks), n)
+    from mcap_ros2._dynamic import generate_dynamic
+
+    decode = generate_dynamic("visualization_msgs/msg/MarkerArray", channels["/biped/markers"]["schema"])["visualization_msgs/MarkerArray"]
+    for log_ns, payload in got["/biped/markers"]:
+        stamp = decode(payload).markers[0].header.stamp
+        assert log_ns == stamp.sec * 1_000_000_000 + stamp.nanosec
+    assert rec.stop() == 0, rec.stderr
+    assert re.search(r"live view: \d+ messages sent", rec.stderr), rec.stderr
+    bag = open_bag(bag_dir)
+    in_bag = [round(decode_joint_state(m.message).position[0]) for m in bag.messages(topics=["/biped/state"], raw=True)]
+    assert sorted(in_bag) == list(range(1, n + 1)), f"the bag lacks {sorted(set(range(1, n + 1)) - set(in_bag))[:10]}"
+    markers = [m.log_time_ns for m in bag.messages(topics=["/biped/markers"], raw=True)]
+    assert len(markers) == published["markers"] // 10
+
+
+def test_the_recorder_refuses_a_bad_live_view_port_before_creating_the_bag(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "biped_bag.recorder", "--bag", str(tmp_path / "b"), "--foxglove", "70000"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--foxglove PORT must be 0..65535" in r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+class _RecordingSink:
+    """A stand-in for :class:`FoxgloveSink`: every channel watched; ``write`` may raise or block."""
+
+    def __init__(self, fail: bool = False, block=None):
+        self.watched: frozenset[int] = frozenset()
+        self.sent: list[tuple[int, int]] = []
+        self.fail, self.block, self.closed = fail, block, False
+        self.entered = threading.Event()  # set by the first write
+        self._n = 0
+
+    def add_topic(self, name, type_name):
+        self._n += 1
+        self.watched = frozenset(range(self._n))
+        return self._n - 1
+
+    def write(self, key, log_time_ns, data):
+        self.entered.set()
+        if self.block is not None:
+            self.block.wait()
+        if self.fail:
+            raise ConnectionResetError("viewer went away")
+        self.sent.append((key, log_time_ns))
+
+    def close(self):
+        self.closed = True
+
+
+def _feed_a_bag(tmp_path, sink, n=3000, max_rate=100.0):
+    """Write ``n`` JointState messages (log time = k) through a LiveFeed into a fresh bag; returns
+    (feed, reports, the log times in the bag)."""
+    from sensor_msgs.msg import JointState
+
+    from biped_bag.bag import open_bag
+    from biped_bag.cdr import serialize
+    from biped_bag.live_view import LiveFeed
+    from biped_bag.writer import BagWriter
+
+    writer = BagWriter(tmp_path / "bag")
+    reports: list[str] = []
+    feed = LiveFeed(writer, sink, max_rate, report=reports.append)
+    key = feed.add_topic("/biped/state", "sensor_msgs/msg/JointState")
+    data = serialize(JointState(name=["q0"], position=[0.0]), "sensor_msgs/msg/JointState")
+    for k in range(n):
+        feed.write(key, k, data)
+    return feed, reports, writer, lambda: [m.log_time_ns for m in open_bag(tmp_path / "bag").messages(raw=True)]
+
+
+def test_a_failing_viewer_costs_the_bag_nothing_and_is_reported_once(tmp_path):
+    from tests.bag.conftest import wait_until
+
+    sink = _RecordingSink(fail=True)
+    feed, reports, writer, logged = _feed_a_bag(tmp_path, sink, n=3000)
+    wait_until(lambda: feed.errors >= 1, 10, "the feed to try the sink")
+    for k in range(3000, 3200):  # more messages while the sink keeps failing
+        feed.write(0, k, b"\x00\x01\x00\x00")
+        if k % 50 == 0:
+            wait_until(lambda: not feed._newest, 10, "the feed to try again")
+    feed.close()
+    writer.close()
+    assert logged() == list(range(3200))  # every message in the bag, in order
+    assert feed.errors > 1 and feed.sent == 0
+    assert len(reports) == 1 and "ConnectionResetError: viewer went away" in reports[0], reports
+    assert sink.closed
+
+
+def test_a_blocked_viewer_does_not_hold_up_the_recording(tmp_path):
+    from biped_bag.live_view import CLOSE_TIMEOUT
+
+    gate = threading.Event()
+    sink = _RecordingSink(block=gate)
+    feed, reports, writer, logged = _feed_a_bag(tmp_path, sink, n=10)
+    assert sink.entered.wait(10), "the feed never called the sink"
+    t0 = time.monotonic()
+    for k in range(10, 5000):  # the feed's thread is stuck in the sink meanwhile
+        feed.write(0, k, b"\x00\x01\x00\x00")
+    writing = time.monotonic() - t0
+    t1 = time.monotonic()
+    feed.close()  # its thread is stuck in the sink: close gives up after CLOSE_TIMEOUT
+    assert time.monotonic() - t1 < CLOSE_TIMEOUT + 1.0
+    writer.close()
+    assert logged() == list(range(5000))
+    assert any("did not return" in r for r in reports), reports
+    # 5000 writes while the sink is blocked: nothing waits on it (generous bound: a loaded 2-core machine)
+    assert writing < 10.0, writing
+    gate.set()
+
+
+def test_the_feed_sends_the_newest_message_of_watched_channels_only(tmp_path):
+    """Newest wins: what the sink gets of a channel is increasing and ends with the last message; an unwatched
+    channel sends nothing; at max_rate 0 every message goes."""
+    from tests.bag.conftest import wait_until
+
+    sink = _RecordingSink()
+    feed, _, writer, logged = _feed_a_bag(tmp_path, sink, n=2000, max_rate=100.0)
+    other = feed.add_topic("/biped/imu", "sensor_msgs/msg/Imu")
+    sink.watched = frozenset({0})  # nobody watches /biped/imu
+    for k in range(2000, 2100):
+        feed.write(other, k, b"\x00\x01\x00\x00")
+    wait_until(lambda: sink.sent and sink.sent[-1] == (0, 1999), 10, "the last state message to reach the sink")
+    feed.close()
+    writer.close()
+    times = [t for key, t in sink.sent]
+    assert all(key == 0 for key, _ in sink.sent) and all(b > a for a, b in zip(times, times[1:]))
+    assert len(logged()) == 2100
+
+    every = _RecordingSink()
+    feed, _, writer, _ = _feed_a_bag(tmp_path / "every", every, n=500, max_rate=0.0)
+    wait_until(lambda: len(every.sent) == 500, 10, "every message to reach the sink at max_rate 0")
+    feed.close()
+    writer.close()
+    assert [t for _, t in every.sent] == list(range(500))
+
+
+def test_biped_run_serves_the_live_view_from_the_recorder_unless_there_is_no_bag():
+    from biped_ros.run_walking import LIVE_VIEW_MODULE, RECORDER_MODULE, build_parser, extra_processes
+
+    def argv_of(*cli):
+        args = build_parser().parse_args(list(cli))
+        return {name: argv for name, argv in extra_processes(args)}
+
+    with_bag = argv_of("--bag", "/tmp/b", "--foxglove", "8790")
+    assert list(with_bag) == ["recorder"]
+    assert with_bag["recorder"][2] == RECORDER_MODULE and with_bag["recorder"][-2:] == ["--foxglove", "8790"]
+    no_bag = argv_of("--no-bag", "--foxglove")
+    assert list(no_bag) == ["foxglove_bridge"] and no_bag["foxglove_bridge"][2] == LIVE_VIEW_MODULE
+    assert argv_of("--bag", "/tmp/b")["recorder"][-1] != "--foxglove" and argv_of("--no-bag") == {}
