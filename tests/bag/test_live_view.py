@@ -20,6 +20,7 @@ import pytest
 
 from biped_bag.cdr import decode_joint_state
 from biped_bag.format import message_definition
+from tests.bag.conftest import wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -27,6 +28,13 @@ pytestmark = pytest.mark.ros
 #: binary message-data frame (then u32 subscription id, u64 log time, payload).
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
+
+
+def _serve(spawn, args: list[str]):
+    """Start a live-view server (``python ARGS``) and wait for its port: returns (child, port)."""
+    child = spawn(args)
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", child.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    return child, port
 
 
 def _messages(port: int, topics: list[str], want: int, timeout: float, arrivals: dict | None = None,
@@ -80,8 +88,7 @@ def _messages(port: int, topics: list[str], want: int, timeout: float, arrivals:
 def test_client_subscribes_and_decodes_state_and_markers(ros, spawn):
     import os
 
-    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
-    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    bridge, port = _serve(spawn, ["-m", "biped_bag.live_view", "--port", "0"])
     # the bridge yields the CPU to the graph: its niceness is the test's + 10 (--nice default)
     with open(f"/proc/{bridge.proc.pid}/stat") as fh:
         assert int(fh.read().rsplit(")", 1)[1].split()[16]) == min(19, os.nice(0) + 10)
@@ -147,8 +154,7 @@ def test_max_rate_samples_the_newest_message(ros, spawn):
 
     from sensor_msgs.msg import JointState
 
-    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0", "--max-rate", "20"])
-    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    bridge, port = _serve(spawn, ["-m", "biped_bag.live_view", "--port", "0", "--max-rate", "20"])
     node = ros.node("sim_stand_in")
     pub = node.create_publisher(JointState, "/biped/state", 10)
     bridge.wait_for_line(r"offering /biped/state", 30)
@@ -194,8 +200,7 @@ def test_subscriptions_follow_the_clients(ros, spawn):
     import websockets
     from sensor_msgs.msg import Imu, JointState
 
-    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
-    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    bridge, port = _serve(spawn, ["-m", "biped_bag.live_view", "--port", "0"])
     node = ros.node("sim_stand_in")
     state_pub = node.create_publisher(JointState, "/biped/state", 10)
     imu_pub = node.create_publisher(Imu, "/biped/imu", 10)
@@ -253,8 +258,7 @@ def test_a_stampless_topic_brings_clock_along(ros, spawn):
     import websockets
     from rosgraph_msgs.msg import Clock
 
-    bridge = spawn(["-m", "biped_bag.live_view", "--port", "0"])
-    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    bridge, port = _serve(spawn, ["-m", "biped_bag.live_view", "--port", "0"])
     node = ros.node("clock_stand_in")
     clock_pub = node.create_publisher(Clock, "/clock", 10)
     bridge.wait_for_line(r"offering /clock", 30)
@@ -341,16 +345,13 @@ def test_the_recorder_serves_the_live_view_and_the_bag_stays_complete(ros, spawn
     from biped_bag.bag import open_bag
 
     bag_dir = tmp_path / "bag"
-    rec = spawn(["-m", "biped_bag.recorder", "--bag", str(bag_dir), "--use-sim-time", "--foxglove", "0", "--max-rate", "20"])
-    port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", rec.wait_for_line(r"serving the graph on ws://", 30)).group(1))
+    rec, port = _serve(spawn, ["-m", "biped_bag.recorder", "--bag", str(bag_dir), "--use-sim-time", "--foxglove", "0", "--max-rate", "20"])
     node = ros.node("sim_stand_in")
     state_pub = node.create_publisher(JointState, "/biped/state", 100)
     marker_pub = node.create_publisher(MarkerArray, "/biped/markers", 100)
     rec.wait_for_line(r"recording /biped/state", 30)
     rec.wait_for_line(r"recording /biped/markers", 30)
     # the recorder is subscribed before the first message, so the bag must hold every one of them
-    from tests.bag.conftest import wait_until
-
     wait_until(lambda: state_pub.get_subscription_count() == 1 and marker_pub.get_subscription_count() == 1, 30,
                "the recorder's subscriptions to match")
 
@@ -482,8 +483,6 @@ def _feed_a_bag(tmp_path, sink, n=3000, max_rate=100.0):
 
 
 def test_a_failing_viewer_costs_the_bag_nothing_and_is_reported_once(tmp_path):
-    from tests.bag.conftest import wait_until
-
     sink = _RecordingSink(fail=True)
     feed, reports, writer, logged = _feed_a_bag(tmp_path, sink, n=3000)
     wait_until(lambda: feed.errors >= 1, 10, "the feed to try the sink")
@@ -524,8 +523,6 @@ def test_a_blocked_viewer_does_not_hold_up_the_recording(tmp_path):
 def test_the_feed_sends_the_newest_message_of_watched_channels_only(tmp_path):
     """Newest wins: what the sink gets of a channel is increasing and ends with the last message; an unwatched
     channel sends nothing; at max_rate 0 every message goes."""
-    from tests.bag.conftest import wait_until
-
     sink = _RecordingSink()
     feed, _, writer, logged = _feed_a_bag(tmp_path, sink, n=2000, max_rate=100.0)
     other = feed.add_topic("/biped/imu", "sensor_msgs/msg/Imu")
