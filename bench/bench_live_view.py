@@ -207,6 +207,91 @@ def one_run(steps: int, port: int | None, domain: int, topics: list[str] | None 
     return out
 
 
+# --- --feed-cost: the recorder's per-message cost of the live view, in-process ---------------------------------
+
+#: Messages written per configuration of ``--feed-cost`` (5 s of /biped/state at 1 kHz).
+FEED_COST_MESSAGES = 5_000
+
+
+def _client_process(port: int, topics: list[str], stop, got) -> None:
+    """A :class:`Client` in a process of its own until ``stop`` is set; ``got.value`` = its message count."""
+    done = threading.Event()
+    client = Client(port, done, topics)
+    client.start()
+    stop.wait()
+    done.set()
+    client.join(5)
+    got.value = client.messages
+
+
+def feed_cost(n: int, repeats: int) -> dict:
+    """CPU time of the recorder's executor thread per message (``time.thread_time``, so the load of other
+    processes and the bag's own writer thread are not counted), for the 18-coordinate ``/biped/state``
+    message written ``n`` times: to the bag writer alone (``BagWriter.write``, what the recorder without
+    ``--foxglove`` calls), through a :class:`biped_bag.live_view.LiveFeed` nobody watches, and through one a
+    real client (a :class:`Client` thread) is subscribed to. Also the whole process's CPU per message (the
+    feed's sending thread and the server's threads; the client runs in a process of its own). Best of
+    ``repeats`` each."""
+    from biped_bag.live_view import FoxgloveSink, LiveFeed
+    from biped_bag.writer import BagWriter
+    from biped_core.layout import NQ, Stance
+    from biped_ros.conversions import state_to_cdr, state_writer
+
+    w = state_writer()
+    payloads = [state_to_cdr(w, [0.001 * k] * (2 * NQ), Stance.LEFT, stamp_ns=k * 1_000_000) for k in range(64)]
+
+    def run(tmp: Path, how: str) -> tuple[float, float]:
+        bag = BagWriter(tmp / how)
+        sink = feed = client = None
+        stop = threading.Event()
+        if how == "bag":
+            key, write = bag.add_topic("/biped/state", "sensor_msgs/msg/JointState"), bag.write
+        else:
+            sink = FoxgloveSink(port=0, max_rate=0.0)
+            feed = LiveFeed(bag, sink)
+            key, write = feed.add_topic("/biped/state", "sensor_msgs/msg/JointState"), feed.write
+            if how == "client":  # in a process of its own, so that its CPU is not counted
+                import multiprocessing
+
+                ctx = multiprocessing.get_context("spawn")
+                stop, got = ctx.Event(), ctx.Value("l", 0)
+                client = ctx.Process(target=_client_process, args=(sink.port, ["/biped/state"], stop, got), daemon=True)
+                client.start()
+                deadline = time.monotonic() + 30
+                while key not in sink.watched:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError("the client did not subscribe within 30 s")
+                    time.sleep(0.01)
+        period = 1e-3  # 1 kHz, the rate of the graph's topics: the sending thread works as often per message as in a run
+        t0, c0, p0 = time.monotonic(), time.thread_time(), time.process_time()
+        for k in range(n):
+            write(key, k * 1_000_000, payloads[k % 64], None, k, None)
+            lag = t0 + (k + 1) * period - time.monotonic()
+            if lag > 0:
+                time.sleep(lag)
+        thread_s, process_s = time.thread_time() - c0, time.process_time() - p0
+        if feed is not None:
+            feed.close()
+        stop.set()
+        if client is not None:
+            client.join(10)
+        bag.close()
+        return thread_s / n, process_s / n, (got.value if client is not None else 0)
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for how in ("bag", "idle", "client"):
+            best = None
+            for r in range(repeats):
+                got = run(Path(tmp) / f"{r}", how)
+                best = got if best is None or got[0] < best[0] else best
+            out[how] = {"thread_us_per_message": best[0] * 1e6, "process_us_per_message": best[1] * 1e6,
+                        "client_messages": best[2]}
+            print(f"  {how:6s}: recorder thread {best[0] * 1e6:.2f} us per message, whole process {best[1] * 1e6:.2f} us"
+                  + (f", the client got {best[2]} of {n}" if how == "client" else ""), flush=True)
+    return out
+
+
 def _spread(values: list[float]) -> dict:
     return {"median": statistics.median(values), "min": min(values), "max": max(values)}
 
@@ -223,6 +308,10 @@ def main(argv=None) -> int:
     ap.add_argument("--path", choices=sorted(VIEW_MODULES), default="recorder",
                     help="which live view: 'recorder' (runs record a bag, the recorder serves the view; default) or "
                          "'bridge' (runs --no-bag, the separate bridge process serves it)")
+    ap.add_argument("--feed-cost", action="store_true",
+                    help=f"instead of walks: the recorder's CPU per message for the bag alone, with a live view nobody watches "
+                         f"and with a client ({FEED_COST_MESSAGES} messages at 1 kHz each, in this process; see feed_cost)")
+    ap.add_argument("--repeats", type=int, default=3, help="--feed-cost: runs per configuration, the best kept (3)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "34")), help="ROS_DOMAIN_ID ($ROS_DOMAIN_ID or 34)")
     ap.add_argument("--json", metavar="PATH", default=str(DEFAULT_JSON), help=f"results file ({DEFAULT_JSON.relative_to(REPO)})")
     args = ap.parse_args(argv)
@@ -231,6 +320,21 @@ def main(argv=None) -> int:
     topics = None if args.topics == ["all"] else args.topics
     rng = random.Random(0)
     load_start = os.getloadavg()
+    if args.feed_cost:
+        meta = run_meta(command=" ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
+                        load_avg_start=load_start, messages=FEED_COST_MESSAGES, repeats=args.repeats)
+        print(f"the recorder's CPU per /biped/state message, best of {args.repeats} (load {load_start[0]:.1f}):", flush=True)
+        cost = feed_cost(FEED_COST_MESSAGES, args.repeats)
+        for how in ("idle", "client"):
+            cost[f"{how}_extra_thread_us"] = cost[how]["thread_us_per_message"] - cost["bag"]["thread_us_per_message"]
+            cost[f"{how}_extra_process_us"] = cost[how]["process_us_per_message"] - cost["bag"]["process_us_per_message"]
+            print(f"  {how}: + {cost[f'{how}_extra_thread_us']:.2f} us on the recorder's thread, "
+                  f"+ {cost[f'{how}_extra_process_us']:.2f} us in the whole process per message", flush=True)
+        doc = {"meta": {**meta, "load_avg_end": os.getloadavg()}, **cost}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"wrote {args.json}")
+        return 0
     meta = run_meta(command=" ".join(["python", "bench/bench_live_view.py", *(argv if argv is not None else sys.argv[1:])]),
                     load_avg_start=load_start, steps=args.steps, client_topics=topics or "all", path=args.path)  # the code that runs: at the start
     rounds = []
