@@ -152,7 +152,8 @@ def flush_writers(publishers: Iterable[object], timeout: float) -> bool:
 
     Before a node exits: samples a slow reader (a recorder under load) has not taken yet are lost with
     the writer. Fast DDS readers acknowledge on the writer's heartbeat, so this can take up to a
-    heartbeat period; the simulator calls it only when it has listeners that must hear every message.
+    heartbeat period (3 s by default; the simulator sets 0.1 s, :func:`use_prompt_acks`); the simulator
+    calls it only when it has listeners that must hear every message.
     """
     from rclpy.duration import Duration
 
@@ -162,3 +163,55 @@ def flush_writers(publishers: Iterable[object], timeout: float) -> bool:
         left = max(0.0, deadline - time.monotonic())
         ok = getattr(pub, "publisher", pub).wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
     return ok
+
+
+#: s between the periodic heartbeats of this process's reliable Fast DDS writers with :func:`use_prompt_acks`
+#: (Fast DDS's default: 3 s). A reader acknowledges a writer's last samples only when a heartbeat asks,
+#: so :func:`flush_writers` at the end of a run waited up to a whole default period (2 to 3 s) for the
+#: recorder's acknowledgements, while the controllers' inputs were silent: longer than their
+#: ``input_timeout`` (0.5 s), so every default run ended with one stale-input event on each controller and
+#: a safe command stamped seconds after the last tick. 0.1 s bounds the flush of a recorder that keeps up
+#: to about 0.1 s; the cost is ten heartbeats a second per writer, against its thousand samples.
+PROMPT_ACK_HEARTBEAT_PERIOD = 0.1
+#: The environment variables Fast DDS reads its XML profiles file from (the first set one wins).
+FASTDDS_PROFILES_ENV = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+
+_PROMPT_ACK_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="biped_prompt_acks" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>{sec}</sec><nanosec>{nanosec}</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
+</profiles>
+"""
+
+
+def use_prompt_acks(period: float = PROMPT_ACK_HEARTBEAT_PERIOD, env: dict | None = None) -> str | None:
+    """Before ``rclpy.init``: give this process's Fast DDS writers a heartbeat every ``period`` s (a default
+    XML profile in a temporary file, removed at exit), so that :func:`flush_writers` returns as soon as the
+    readers have the samples. Returns the file, or None when the environment already names a profiles file
+    (the caller's own Fast DDS configuration is left alone). Another RMW ignores it."""
+    import atexit
+    import os
+    import tempfile
+
+    env = os.environ if env is None else env
+    if not (0 < period < 3):
+        raise ValueError(f"the heartbeat period must be in (0, 3) s (Fast DDS's default is 3 s), got {period!r}")
+    if any(env.get(name) for name in FASTDDS_PROFILES_ENV):
+        return None
+    ns = int(round(period * 1e9))
+    fd, path = tempfile.mkstemp(prefix="biped_fastdds_", suffix=".xml")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(_PROMPT_ACK_PROFILE.format(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000))
+    env[FASTDDS_PROFILES_ENV[1]] = path
+
+    def remove(p=path):
+        try:
+            os.unlink(p)
+        except OSError:
+            pass
+
+    atexit.register(remove)
+    return path

@@ -221,6 +221,7 @@ def main(args=None) -> int:
     """Entry point of ``biped-sim-node`` / ``python -m biped_sim_node``."""
     from rclpy.executors import ExternalShutdownException
 
+    graph.use_prompt_acks()  # the end-of-run flush within 0.1 s, not Fast DDS's 3 s: no stale input at the end
     rclpy.init(args=args)
     node, code, summary = None, EXIT_OK, None
     try:
