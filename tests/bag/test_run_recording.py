@@ -75,6 +75,14 @@ def test_zero_drops_every_published_message_is_in_the_bag(recorded_run):
     print(f"\n{s.ticks} ticks, {sum(published.values())} messages of the graph published and recorded: {published}")
 
 
+def test_the_run_ends_without_a_stale_input_event(recorded_run):
+    """The simulator's end-of-run flush (the recorder acknowledging the tail) takes less than the
+    controllers' input_timeout, so each controller sees its inputs end when the simulator leaves the graph
+    (``inputs_ended``), none goes stale (it did once per run with Fast DDS's 3 s heartbeat; tests/bag/test_run_end.py)."""
+    for name, st in recorded_run["stats"].items():
+        assert (st["stale_events"], st["inputs_ended"]) == (0, 1), (name, st)
+
+
 def test_commands_name_no_frame_and_each_status_names_a_recorded_command(recorded_run):
     """The kind of a command is on its controller's command-status topic, stamped like the command; the
     commands' frame ids stay empty (a frame id names a coordinate frame)."""
