@@ -39,6 +39,9 @@ nominal decoupling matrices, built on the nominal model):
   is 5-10x the white rate noise of MEMS gyros at this bandwidth (MPU-6050: 0.05 deg/s total RMS;
   MPU-9250: 0.1 deg/s; Xsens MTi-1: 0.007 deg/s/sqrt(Hz) x sqrt(255 Hz) = 0.11 deg/s). The 2 deg /
   2 deg/s row is the AHRS's dynamic accuracy as white noise: a stress level.
+  ``--imu-filter-tau S`` runs the prosthesis's thigh angles through the complementary filter of
+  :mod:`biped_core.estimation` (time constant S) in every sampled condition, for every gain set of the
+  run (it is part of the controller, not of the gains; the results file records it).
 * ``latency_{1,2,5}ms``: both controllers' commands applied 1, 2, 5 control periods late at 1 kHz
   (``simulate_sampled(latency_ticks=n)``), on top of the zero-order hold.
 * ``prosthesis_latency_{5,10}ms``: only the prosthesis's commands late (its own computer behind a link:
@@ -72,6 +75,7 @@ The tables go to stdout (markdown); everything (each walk's d_k, s_k, fits, wall
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import sys
@@ -186,7 +190,7 @@ _W: dict = {}
 
 
 def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML), subject_path=None, gait_path=None,
-                 plant_subject_path=None):
+                 plant_subject_path=None, imu_filter_tau: float = 0.0):
     from biped_core.controllers import orbit_decoupling
     from biped_core.gait import Gait
     from biped_core.model import build_model
@@ -200,6 +204,7 @@ def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML), subject_p
     _W["tuned_path"] = tuned_path
     _W["robust_path"] = robust_path
     _W["plants"] = {}
+    _W["imu_filter_tau"] = float(imu_filter_tau)
 
 
 def _gains(name: str):
@@ -261,7 +266,10 @@ def section_metrics(states: np.ndarray, x_star: np.ndarray, cond: Condition) -> 
 
 def run_walk(job: tuple) -> dict:
     """One walk: ``(condition name, gains name, reading, component, amplitude deg/s, steps, seed)``."""
+    import dataclasses
+
     from biped_core.closed_loop import decentralized_controller
+    from biped_core.estimation import ComplementaryFilter, FilteredProsthesis
     from biped_core.layout import PROSTHESIS
     from biped_core.perturbations import (
         DelayedCommand,
@@ -278,6 +286,9 @@ def run_walk(job: tuple) -> dict:
     model, gait = _W["model"], _W["gait"]
     h, p = _gains(gname)
     ctrl = decentralized_controller(model, gait, h, p, decoupling=_W["dec"])  # nominal model: nominal decoupling
+    tau = _W.get("imu_filter_tau", 0.0)
+    if tau and cond.sampled:  # the filter needs one call per control period: sampled conditions only
+        ctrl = dataclasses.replace(ctrl, prosthesis=FilteredProsthesis(ctrl.prosthesis, ComplementaryFilter(tau, cond.dt)))
     if cond.imu_angle_deg or cond.imu_rate_deg_s:
         ctrl = NoisyProsthesisImu(ctrl, ImuAngleNoise.from_degrees(cond.imu_angle_deg, cond.imu_rate_deg_s, seed))
     if cond.prosthesis_delay_ticks:
@@ -309,6 +320,7 @@ def run_walk(job: tuple) -> dict:
         "completed": res.status == "completed" and res.n_steps >= n_steps,
         "wall_s": wall,
         "sim_time_s": float(res.t[-1]) if res.t.size else 0.0,
+        "imu_filter_tau": tau if cond.sampled else 0.0,
     }
     out.update(section_metrics(states, gait.x_star, cond))
     return out
@@ -484,6 +496,9 @@ def build_parser():
     add_arguments(ap)
     ap.add_argument("--markdown", help="also write the tables to this file")
     ap.add_argument("--no-linear", action="store_true", help="skip the linearized rho(A) (~10 s)")
+    ap.add_argument("--imu-filter-tau", type=float, default=0.0, metavar="S",
+                    help="prosthesis thigh-IMU complementary filter time constant, s (biped_core.estimation; sampled "
+                         "conditions only); 0 (default): the raw IMU angles")
     ap.add_argument("--subject", help="subject/device YAML the controllers (and, by default, the plant) are built for")
     ap.add_argument("--gait", help="gait .npz (default: the shipped one); must be designed for --subject")
     ap.add_argument("--plant-subject", help="a mismatch test: the PLANT is this subject (the controllers keep --subject's model)")
@@ -512,6 +527,9 @@ def main(argv=None) -> int:
     if unknown:
         print(f"robustness: unknown condition(s) {unknown}; --list shows them", file=sys.stderr)
         return 2
+    if not (math.isfinite(args.imu_filter_tau) and 0.0 <= args.imu_filter_tau <= 10.0):
+        print(f"robustness: --imu-filter-tau must be in [0, 10] s (0: off), got {args.imu_filter_tau}", file=sys.stderr)
+        return 2
     if args.steps < 2 or args.workers < 1:
         print("robustness: need --steps >= 2 and --workers >= 1", file=sys.stderr)
         return 2
@@ -539,7 +557,8 @@ def main(argv=None) -> int:
     jobs.sort(key=lambda j: (j[1] != "tuned", not CONDITION_BY_NAME[j[0]].sampled))
     settings = {"steps": args.steps, "tuned_gains": os.path.relpath(args.tuned, REPO), "tuned_sha256": _file_sha256(args.tuned),
                 "amplitude_deg_s": AMPLITUDE_DEG_S, "ground_step_index": GROUND_STEP_INDEX, "walk_rtol": WALK_RTOL,
-                "subject": subject.fingerprint(), "plant_subject": plant_subject.fingerprint(), "gait": args.gait or "shipped"}
+                "subject": subject.fingerprint(), "plant_subject": plant_subject.fingerprint(), "gait": args.gait or "shipped",
+                "imu_filter_tau": args.imu_filter_tau}
     try:
         results = ResultsFile(args.json, "bench/robustness.py", settings, result_walk_key, resume=args.resume)
     except CampaignError as exc:
@@ -552,7 +571,7 @@ def main(argv=None) -> int:
           f"{len(todo)} to run on {where} {args.workers} processes".replace("  ", " "), flush=True)
     try:
         for i, w in enumerate(run_jobs(todo, run_walk, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                                       initializer=_init_worker, initargs=(args.tuned, args.robust, args.subject, args.gait, args.plant_subject), module="robustness"), 1):
+                                       initializer=_init_worker, initargs=(args.tuned, args.robust, args.subject, args.gait, args.plant_subject, args.imu_filter_tau), module="robustness"), 1):
             results.add(w)
             tag = "all 9" if w["component"] is None else f"dq[{w['component']}]"
             print(progress_line(i, len(todo), t0,
