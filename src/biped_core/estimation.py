@@ -28,7 +28,8 @@ exact up to the integration rule), corrected slowly toward the noisy angle measu
 The filter carries state from tick to tick, so it belongs in a *sampled* loop that calls the controller
 once per control period (:func:`biped_core.simulate.simulate_sampled`, the graph's prosthesis node);
 with the adaptive integrator of :func:`~biped_core.simulate.simulate` it would be updated at every
-stage of every step. :class:`FilteredProsthesis` wraps a prosthesis controller with it.
+stage of every step. :class:`ThighAngleEstimator` holds a filter and its state;
+:class:`FilteredProsthesis` wraps a prosthesis controller with one.
 """
 
 from __future__ import annotations
@@ -121,13 +122,40 @@ def _checked(name: str, value) -> np.ndarray:
     return check_vector(f"thigh IMU {name}", value, N_PSI).copy()
 
 
-class FilteredProsthesis:
-    """A prosthesis controller whose thigh angles psi_2 pass through a :class:`ComplementaryFilter`.
+class ThighAngleEstimator:
+    """The filter and its state for one prosthesis: ``estimate(meas)`` once per tick.
 
-    ``command(meas)`` updates the filter with ``meas.psi`` / ``meas.dpsi`` and calls the wrapped
-    controller on the measurement with the estimated angles (the rates as measured). Everything else
-    (gains, subsystem, ...) is the wrapped controller's. One call per control period (see the module
-    docstring); :meth:`reset` forgets the state (the next call starts from its measurement).
+    The prosthesis controller node and :class:`FilteredProsthesis` (the offline loops) both use it, so a
+    lockstep run and its offline twin filter with the same arithmetic.
+
+    Parameters
+    ----------
+    filt : ComplementaryFilter
+    """
+
+    def __init__(self, filt: ComplementaryFilter):
+        if not isinstance(filt, ComplementaryFilter):
+            raise TypeError(f"filt must be a ComplementaryFilter, got {type(filt).__name__}")
+        self.filter = filt
+        self.state: FilterState | None = None
+
+    def estimate(self, meas: ProsthesisMeasurement) -> ProsthesisMeasurement:
+        """``meas`` with psi replaced by the filter's estimate (and the filter advanced one tick); the
+        rates as measured. Bad readings raise before the state changes."""
+        self.state = self.filter.update(self.state, meas.psi, meas.dpsi)
+        return ProsthesisMeasurement(meas.q, meas.dq, self.state.psi.copy(), meas.dpsi, meas.phase)
+
+    def reset(self) -> None:
+        """Forget the state: the next estimate starts from its measurement."""
+        self.state = None
+
+
+class FilteredProsthesis:
+    """A prosthesis controller whose thigh angles psi_2 pass through a :class:`ThighAngleEstimator`.
+
+    ``command(meas)`` advances the estimator with ``meas`` and calls the wrapped controller on the
+    estimated measurement. Everything else (gains, subsystem, ...) is the wrapped controller's. One call
+    per control period (see the module docstring).
 
     Parameters
     ----------
@@ -137,28 +165,24 @@ class FilteredProsthesis:
     """
 
     def __init__(self, controller, filt: ComplementaryFilter):
-        if not isinstance(filt, ComplementaryFilter):
-            raise TypeError(f"filt must be a ComplementaryFilter, got {type(filt).__name__}")
+        self.estimator = ThighAngleEstimator(filt)
         self.controller = controller
-        self.filter = filt
-        self.state: FilterState | None = None
 
-    def estimate(self, meas: ProsthesisMeasurement) -> ProsthesisMeasurement:
-        """``meas`` with psi replaced by the filter's estimate (and the filter advanced one tick)."""
-        self.state = self.filter.update(self.state, meas.psi, meas.dpsi)
-        return ProsthesisMeasurement(meas.q, meas.dq, self.state.psi.copy(), meas.dpsi, meas.phase)
+    @property
+    def state(self) -> FilterState | None:
+        return self.estimator.state
 
     def command(self, meas: ProsthesisMeasurement) -> np.ndarray:
-        return self.controller.command(self.estimate(meas))
+        return self.controller.command(self.estimator.estimate(meas))
 
     def reset(self) -> None:
-        self.state = None
+        self.estimator.reset()
 
     def __getattr__(self, name):
         # only reached for attributes this wrapper does not have: the wrapped controller's
-        if name == "controller":
+        if name in ("controller", "estimator"):
             raise AttributeError(name)
         return getattr(self.controller, name)
 
 
-__all__ = ["DEFAULT_TAU", "MAX_TAU", "FilterState", "ComplementaryFilter", "FilteredProsthesis"]
+__all__ = ["DEFAULT_TAU", "MAX_TAU", "FilterState", "ComplementaryFilter", "ThighAngleEstimator", "FilteredProsthesis"]

@@ -65,6 +65,7 @@ from rclpy.node import Node
 
 from biped_core import controller_shell as shell
 from biped_core.errors import ParameterError
+from biped_core.estimation import MAX_TAU as MAX_IMU_FILTER_TAU
 from biped_core.gains import initial_gains
 from biped_core.layout import HUMAN, PROSTHESIS, Subsystem
 from biped_core.parameter_spec import ParamSpec, docstring_lines
@@ -131,7 +132,18 @@ PARAMETERS = (
               doc="subscribe to the sensor topics best effort: a lost message is skipped, not retransmitted (realtime runs over a lossy link)"),  # fmt: skip
     ParamSpec("gains_locked", "bool", False, doc="reject every gain change (the gains stay those of the start)"),
 )
-__doc__ = __doc__.format(parameters=docstring_lines(PARAMETERS))
+#: The prosthesis controller's own parameters (it alone reads IMUs), read-only like :data:`PARAMETERS`.
+PROSTHESIS_PARAMETERS = (
+    ParamSpec("imu_filter_tau", "double", 0.0, "s", (0.0, MAX_IMU_FILTER_TAU),
+              doc="time constant of the complementary filter on the thigh-IMU angles (biped_core.estimation; 0: the raw angles)"),  # fmt: skip
+)
+__doc__ = __doc__.format(parameters=docstring_lines(PARAMETERS) + "\n\nThe prosthesis controller's own:\n\n" + docstring_lines(PROSTHESIS_PARAMETERS))
+
+
+def node_parameters(subsystem: Subsystem) -> tuple:
+    """The spec table of ``subsystem``'s controller node: :data:`PARAMETERS`, and for the prosthesis
+    :data:`PROSTHESIS_PARAMETERS` too."""
+    return PARAMETERS + (PROSTHESIS_PARAMETERS if subsystem is PROSTHESIS else ())
 
 _TOPIC_PARSERS = {
     HUMAN_JOINT_STATES.name: lambda m: local_joint_state_from_msg(HUMAN, m),
@@ -171,7 +183,8 @@ class LocalControllerNode(Node):
         name = command_topic(subsystem).publisher
         super().__init__(name, **node_kwargs)
         self.subsystem = subsystem
-        values = declare_read_only(self, PARAMETERS)
+        values = declare_read_only(self, node_parameters(subsystem))
+        self.parameter_values = values
         if self.get_parameter("use_sim_time").value:
             raise ParameterError(f"{name}: use_sim_time must be false: /clock is not one of the controller's inputs")
         self.stats_file, self.best_effort_inputs = values["stats_file"], values["best_effort_inputs"]

@@ -147,10 +147,10 @@ def section_parameters(data: Mapping[str, Mapping[str, Any]], node_name: str) ->
 def _controller_types(subsystem) -> dict[str, type]:
     from biped_core.gains import LocalGains
 
-    from .controller_node import PARAMETERS
+    from .controller_node import node_parameters
 
     py_type = {"double": float, "string": str, "bool": bool, "int": int}
-    types: dict[str, type] = {spec.name: py_type[spec.type] for spec in PARAMETERS}
+    types: dict[str, type] = {spec.name: py_type[spec.type] for spec in node_parameters(subsystem)}
     for name in LocalGains.parameter_names(subsystem.name):
         types[name] = float if name in ("k0", "k1") else int if name == "output_degree" else list
     types["use_sim_time"] = bool
@@ -203,7 +203,7 @@ def controller_parameters(path: str | os.PathLike, subsystem, *, overrides: Mapp
     from .controller_factory import ControllerSettings, validate_gains
     from biped_core.parameter_spec import validate
 
-    from .controller_node import PARAMETERS
+    from .controller_node import node_parameters
     from .topics import command_topic
 
     node = command_topic(subsystem).publisher
@@ -218,7 +218,7 @@ def controller_parameters(path: str | os.PathLike, subsystem, *, overrides: Mapp
     values.update(overrides or {})
     if values.get("use_sim_time"):
         raise _fail(path, f"/{node}: use_sim_time must be false (/clock is not one of the controller's inputs)")
-    for spec in PARAMETERS:  # the node's own table: the same ranges as its descriptors
+    for spec in node_parameters(subsystem):  # the node's own table: the same ranges as its descriptors
         if spec.name in values:
             try:
                 validate(spec, values[spec.name])

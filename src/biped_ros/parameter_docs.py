@@ -27,12 +27,12 @@ def node_tables() -> dict[str, str]:
     """``{node name: markdown}`` for the simulator and the two controllers."""
     from biped_sim_node.settings import PARAMETERS as SIM
 
-    from .controller_node import PARAMETERS as CONTROLLER
+    from .controller_node import node_parameters
     from .topics import HUMAN_NODE, PROSTHESIS_NODE, SIM_NODE
 
     out = {SIM_NODE: markdown_table(SIM)}
     for node, sub in ((HUMAN_NODE, HUMAN), (PROSTHESIS_NODE, PROSTHESIS)):
-        out[node] = markdown_table(CONTROLLER) + "\n\n" + _gain_rows(sub)
+        out[node] = markdown_table(node_parameters(sub)) + "\n\n" + _gain_rows(sub)
     return out
 
 

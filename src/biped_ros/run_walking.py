@@ -267,6 +267,12 @@ def build_parser() -> argparse.ArgumentParser:
         "/prosthesis_controller: or /**)",
     )
     p.add_argument("--gait", metavar="FILE", help="gait file for the simulator and the controllers (their gait_file parameter)")
+    p.add_argument("--imu-noise", type=float, nargs=2, metavar=("DEG", "DEG_S"),
+                   help="white noise on the simulated thigh IMUs: orientation DEG per axis and angular velocity DEG_S (1 sigma; "
+                   "the simulator's imu.orientation_std / imu.gyro_std)")
+    p.add_argument("--imu-filter-tau", type=float, default=0.0, metavar="S",
+                   help="the prosthesis filters its thigh-IMU angles with this time constant, s (its imu_filter_tau "
+                   "parameter; default 0: the raw angles)")
     p.add_argument("--subject", metavar="FILE",
                    help="subject/device YAML (ros2_ws/subjects/): the simulator, both controllers and the tuner use its model; "
                    "the gait defaults to FILE's sibling STEM.gait.npz and '--gains tuned' to ros2_ws/config/tuned_NAME.yaml")
@@ -458,6 +464,8 @@ def node_commands(args, summary_path: str, wait_for: list[str], params_file: str
             ros += ["-p", f"stats_file:={os.path.join(stats_dir, f'{name}.stats.json')}"]
         if args.best_effort:
             ros += ["-p", "best_effort_inputs:=true"]
+        if name == PROSTHESIS_NODE and getattr(args, "imu_filter_tau", 0.0):
+            ros += ["-p", f"imu_filter_tau:={float(args.imu_filter_tau)!r}"]
         out.append((name, [py, "-m", NODE_MODULES[name], *ros]))
     sim_args = [
         "--ros-args",
@@ -475,6 +483,9 @@ def node_commands(args, summary_path: str, wait_for: list[str], params_file: str
         sim_args += ["-p", f"gait_file:={os.path.abspath(args.gait)}"]
     if getattr(args, "subject", None):
         sim_args += ["-p", f"subject_file:={os.path.abspath(args.subject)}"]
+    if getattr(args, "imu_noise", None):
+        angle_deg, rate_deg_s = args.imu_noise
+        sim_args += ["-p", f"imu.orientation_std:={math.radians(angle_deg)!r}", "-p", f"imu.gyro_std:={math.radians(rate_deg_s)!r}"]
     if wait_for:
         sim_args += ["-p", "wait_for_nodes:=[" + ", ".join(f"'{n}'" for n in wait_for) + "]"]
     if wait_for_subscribers:
@@ -488,6 +499,12 @@ def check_arguments(args) -> None:
     :func:`controller_parameter_sections`)."""
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    tau = getattr(args, "imu_filter_tau", 0.0)
+    if not (math.isfinite(tau) and 0.0 <= tau <= 10.0):
+        raise ValueError(f"--imu-filter-tau must be in [0, 10] s (0: off), got {tau}")
+    noise = getattr(args, "imu_noise", None)
+    if noise and not all(math.isfinite(v) and 0.0 <= v for v in noise):
+        raise ValueError(f"--imu-noise DEG DEG_S must be two finite numbers >= 0, got {noise}")
     from .stamps import check_real_time_factor
 
     try:

@@ -269,6 +269,8 @@ def test_realtime_pacing_never_runs_ahead_of_the_real_time_factor(realtime_run):
         (["--mode", "realtime", "--real-time-factor", "nan"], "--real-time-factor: real time factor must be in (0, 100]"),
         (["--real-time-factor", "0.5"], "--real-time-factor paces the realtime mode; add --mode realtime"),
         (["--best-effort"], "--best-effort needs --mode realtime"),
+        (["--imu-filter-tau", "-0.1"], "--imu-filter-tau must be in [0, 10] s (0: off), got -0.1"),
+        (["--imu-noise", "2", "nan"], "--imu-noise DEG DEG_S must be two finite numbers >= 0"),
     ],
 )
 def test_bad_flags_fail_before_starting_anything(ros_env, args, message):

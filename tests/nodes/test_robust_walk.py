@@ -28,3 +28,31 @@ def test_robust_gains_walk_in_lockstep_from_the_paper_perturbation(ros_env, tmp_
     # the robust gains are not the tuned ones (the run really used the other file)
     tuned = load_gains_yaml(REPO / "ros2_ws" / "config" / "tuned.yaml")
     assert not np.allclose(gains[1].right_stance.H_imu, tuned[1].right_stance.H_imu)
+
+
+def test_the_prosthesis_filters_its_imu_angles_in_the_graph_as_offline(ros_env, tmp_path, model):
+    """``--imu-filter-tau 0.1``: the prosthesis node runs its thigh-IMU angles through the complementary
+    filter (biped_core.estimation) and the lockstep run equals the offline sampled simulation whose
+    prosthesis is wrapped in FilteredProsthesis with the same filter (to TOL); the unfiltered offline run
+    is farther away than 100 TOL, so the comparison can tell the two apart."""
+    from biped_core.estimation import ComplementaryFilter, FilteredProsthesis
+    from biped_core.layout import COORDINATE_NAMES, NQ
+    from biped_core.simulate import simulate_sampled
+
+    from .offline import controllers_for, sampled_controller
+    from .test_tuned_walk import STEPS, TOL, TUNED
+
+    proc, s = biped_run(ros_env, tmp_path, "--imu-filter-tau", "0.1")
+    assert "thigh-IMU angles filtered: complementary filter, tau = 0.1 s" in proc.logs["prosthesis_controller.log"]
+    assert s.status == "completed" and s.steps_walked == STEPS
+    x0 = np.asarray(s.initial_state).copy()
+    x0[NQ + COORDINATE_NAMES.index("torso_roll")] += np.deg2rad(-2.0)
+    human, prosthesis = controllers_for(load_gains_yaml(TUNED))
+    filtered = FilteredProsthesis(prosthesis, ComplementaryFilter(0.1, s.control_period))
+    ref = simulate_sampled(model, x0, sampled_controller(model, human, filtered), STEPS, dt=s.control_period)
+    raw = simulate_sampled(model, x0, sampled_controller(model, human, prosthesis), STEPS, dt=s.control_period)
+    err = np.abs(s.impact_states - ref.impact_states).max()
+    gap = np.abs(s.impact_states - raw.impact_states).max()
+    print(f"\nfiltered IMU angles, {STEPS} steps: |ros - offline filtered| = {err:.3g}, |ros - offline raw| = {gap:.3g}")
+    assert err <= TOL
+    assert gap > 100 * TOL
