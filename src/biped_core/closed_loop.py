@@ -17,6 +17,7 @@ from .gait import Gait
 from .layout import NU, Stance
 from .measurements import measure_human, measure_prosthesis
 from .model import BipedModel
+from .simulate import reset_controller
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,6 +30,12 @@ class DecentralizedController:
 
     def __post_init__(self):
         object.__setattr__(self, "_ws", self.model.create_workspace())
+
+    def reset(self) -> None:
+        """Forget the local controllers' memory (the impact correction's step, a filter's state): the
+        simulators call it at their start."""
+        reset_controller(self.human)
+        reset_controller(self.prosthesis)
 
     def __call__(self, t: float, x: np.ndarray, stance: Stance) -> np.ndarray:
         ws = self._ws
@@ -48,13 +55,15 @@ def decentralized_controller(
     k0: float = DEFAULT_K0,
     k1: float = DEFAULT_K1,
     decoupling: OrbitDecoupling | None = None,
+    impact_correction: float = 0.0,
 ) -> DecentralizedController:
     """The paper's decentralized output-zeroing closed loop for given gains (default xi0).
 
-    Pass either the two :class:`LocalGains` or ``xi`` (78,) with ``k0``, ``k1``.
+    Pass either the two :class:`LocalGains` or ``xi`` (78,) with ``k0``, ``k1`` and ``impact_correction``
+    (:class:`~biped_core.gains.LocalGains`; the gains carry their own when given).
     """
     if xi is not None:
-        human_gains, prosthesis_gains = gains_from_xi(xi, k0=k0, k1=k1)
+        human_gains, prosthesis_gains = gains_from_xi(xi, k0=k0, k1=k1, impact_correction=impact_correction)
     elif human_gains is None or prosthesis_gains is None:
         human_gains, prosthesis_gains = initial_gains(k0=k0, k1=k1)
     dec = decoupling or orbit_decoupling(model, gait)

@@ -208,6 +208,24 @@ class OutputZeroingController:
     beyond the phase's range after an early or late impact) L_i(s) is the polynomial extrapolated.
     D = 0 runs the paper's law with unchanged arithmetic.
 
+    Post-impact correction (``gains.impact_correction`` beta > 0, an extension beyond the paper, the
+    "deviation zeroing" idea of Westervelt et al., *Feedback Control of Dynamic Bipedal Robot
+    Locomotion*, 2007, sec. 6.5, here per local controller): at the first call of a step the controller
+    records its own error e_0 = e_i(x^+), its phase rate v_0 = (de_i / dtheta)(x^+) and theta^+, and
+    then tracks the output of the error minus a correction that starts equal to it and vanishes over
+    beta of the step's theta range::
+
+        h(theta) = e_0 b_0(s) + v_0 d b_1(s),   s = (theta - theta^+) / d,   d = beta (theta_end - theta_start)
+        u_i = u_i*(theta) - D_i^-1 L_i (k0 (e_i - h) + k1 (de_i - h' dtheta) - h'' dtheta^2)
+
+    with the quintic Hermite basis b_0 = 1 - 10 s^3 + 15 s^4 - 6 s^5, b_1 = s - 6 s^3 + 8 s^4 - 3 s^5
+    (h = e_0 and h' = v_0 at s = 0; h, h', h'' = 0 at s = 1; h = 0 beyond; linear for s < 0), so
+    an error left by an early or late landing is not fed back as a torque spike (k0 = 900 turns 0.05 rad
+    into 45 rad/s^2 at once). On the orbit e_0 = v_0 = 0 and nothing changes. It makes the controller
+    stateful within a step (:meth:`reset` forgets it; the simulators reset at their start); the
+    linearization is in :func:`biped_core.poincare.jacobian`. Only its own measurement enters: the law
+    stays decentralized.
+
     Parameters
     ----------
     subsystem : Subsystem
@@ -234,6 +252,8 @@ class OutputZeroingController:
 
             decoupling = orbit_decoupling(model or build_model(), gait)
         self.decoupling = decoupling
+        self.impact_correction = float(getattr(gains, "impact_correction", 0.0))
+        self._step = None  # (stance, theta+, d, e_0, v_0) of the current step (impact correction)
         self._q_idx = list(subsystem.q_idx)
         self._u_idx = list(subsystem.u_idx)
         self.degree = int(getattr(gains, "output_degree", 0))
@@ -346,30 +366,86 @@ class OutputZeroingController:
         L, dL = self.output_matrix(stance, th)
         return L, L @ (g.k0 * e + g.k1 * de) + (g.k1 * dth) * (dL @ e)
 
+    def reset(self) -> None:
+        """Forget the step recorded by the impact correction (the next call starts a step)."""
+        self._step = None
+
+    def _corrected(self, stance, th, dth, e, de):
+        """(e - h, de - h' dtheta, h'' dtheta^2) of the impact correction (class docstring); the first call
+        of a step (a new stance, or after :meth:`reset`) records the step's e_0, v_0, theta^+."""
+        if self._step is None or self._step[0] is not stance:
+            th0, span = self._phase_range[stance]
+            v0 = de / dth if abs(dth) > MIN_PHASE_RATE else np.zeros_like(de)
+            self._step = (stance, th, self.impact_correction * span, e.copy(), v0)
+        _, th_p, d, e0, v0 = self._step
+        b0, b1, d0, d1, dd0, dd1 = correction_basis((th - th_p) / d)
+        h = e0 * b0 + (v0 * d) * b1
+        dh = (e0 * d0 + (v0 * d) * d1) / d
+        ddh = (e0 * dd0 + (v0 * d) * dd1) / (d * d)
+        return e - h, de - dh * dth, ddh * (dth * dth)
+
     def command(self, meas: Measurement) -> np.ndarray:
         check_measurement(self.subsystem, meas)
         stance, th, dth, e, de, val = self._errors(meas)
+        ff = None
+        if self.impact_correction > 0.0:
+            e, de, ff = self._corrected(stance, th, dth, e, de)
         if val is None:
-            return self._command_by_parts(meas, stance, th, dth)
+            return self._command_by_parts(meas, stance, th, dth, e, de, ff)
         nu = self.subsystem.nu
         n_err = e.size
         L, v = self._feedback(stance, th, dth, e, de)
+        if ff is not None:
+            v = v - L @ ff
         D = L @ val[n_err + nu :].reshape(n_err, nu)
         return val[n_err : n_err + nu] - solve(D, v)  # np.linalg.solve's gufunc, called directly
 
-    def _command_by_parts(self, meas, stance, th, dth) -> np.ndarray:
-        """:meth:`command` with one spline evaluation per orbit function (the reference form)."""
+    def _command_by_parts(self, meas, stance, th, dth, e_c=None, de_c=None, ff=None) -> np.ndarray:
+        """:meth:`command` with one spline evaluation per orbit function (the reference form); ``e_c``,
+        ``de_c``, ``ff``: the errors and feedforward of the impact correction when it is on."""
         pf = self.gait.phases[stance]
-        qd = pf.q_d(th)[self._q_idx]
-        qd1 = pf.q_d(th, 1)[self._q_idx]
-        e = meas.q - qd
-        de = meas.dq - qd1 * dth
-        if self.subsystem is PROSTHESIS:
-            e = np.concatenate([e, meas.psi - pf.psi_d(th)])
-            de = np.concatenate([de, meas.dpsi - pf.psi_d(th, 1) * dth])
+        if e_c is None:
+            qd = pf.q_d(th)[self._q_idx]
+            qd1 = pf.q_d(th, 1)[self._q_idx]
+            e = meas.q - qd
+            de = meas.dq - qd1 * dth
+            if self.subsystem is PROSTHESIS:
+                e = np.concatenate([e, meas.psi - pf.psi_d(th)])
+                de = np.concatenate([de, meas.dpsi - pf.psi_d(th, 1) * dth])
+        else:
+            e, de = e_c, de_c
         L, v = self._feedback(stance, th, dth, e, de)
+        if ff is not None:
+            v = v - L @ ff
         D = L @ self.decoupling.gamma(self.subsystem, stance, th)
         return pf.u_d(th)[self._u_idx] - np.linalg.solve(D, v)
+
+
+#: rad/s. Below this |dtheta| at the start of a step the impact correction takes v_0 = 0 (de / dtheta
+#: would divide by ~0; on the gait dtheta is ~1 rad/s).
+MIN_PHASE_RATE = 1e-6
+
+
+def correction_basis(s: float):
+    """(b_0, b_1, b_0', b_1', b_0'', b_1'') of the impact correction at s (derivatives in s).
+
+    Quintic Hermite on [0, 1): b_0(0) = 1, b_1'(0) = 1, every other value, slope and curvature at 0 and 1
+    zero; 0 for s >= 1; for s < 0 (theta behind theta^+) the linear extension b_0 = 1, b_1 = s.
+    """
+    if s >= 1.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if s < 0.0:
+        return 1.0, s, 0.0, 1.0, 0.0, 0.0
+    s2 = s * s
+    s3 = s2 * s
+    return (
+        1.0 - 10.0 * s3 + 15.0 * s3 * s - 6.0 * s3 * s2,
+        s - 6.0 * s3 + 8.0 * s3 * s - 3.0 * s3 * s2,
+        -30.0 * s2 + 60.0 * s3 - 30.0 * s2 * s2,
+        1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s2 * s2,
+        -60.0 * s + 180.0 * s2 - 120.0 * s3,
+        -36.0 * s + 96.0 * s2 - 60.0 * s3,
+    )
 
 
 #: Gauge dimensions of xi: an invertible 3x3 S per subsystem and stance phase leaves the law unchanged.

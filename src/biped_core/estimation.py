@@ -42,6 +42,7 @@ import numpy as np
 from .errors import ParameterError, check_vector
 from .layout import N_PSI
 from .measurements import ProsthesisMeasurement
+from .simulate import reset_controller
 
 #: s. Default time constant of the correction toward the angle measurement (see the module docstring:
 #: noise x 0.071 at 1 kHz; an impact's one-tick error of dt |jump| / 2 decays over ~0.1 s).
@@ -176,7 +177,9 @@ class FilteredProsthesis:
         return self.controller.command(self.estimator.estimate(meas))
 
     def reset(self) -> None:
+        """Forget the filter's state and the wrapped controller's memory, if it has one."""
         self.estimator.reset()
+        reset_controller(self.controller)
 
     def __getattr__(self, name):
         # only reached for attributes this wrapper does not have: the wrapped controller's

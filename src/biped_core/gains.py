@@ -45,6 +45,9 @@ H_ENTRY_BOUND = 1e3
 DEFAULT_K0, DEFAULT_K1 = 900.0, 60.0
 K0_BOUNDS = (1.0, 1e6)  # 1/s^2
 K1_BOUNDS = (0.1, 2e3)  # 1/s
+#: Bounds of ``impact_correction`` (fraction of a stance phase's theta range, see
+#: :class:`LocalGains`): 0 is the paper's law; 1 blends the post-impact error out over the whole step.
+IMPACT_CORRECTION_BOUNDS = (0.0, 1.0)
 
 
 def n_xi(degree: int = 0) -> int:
@@ -203,6 +206,12 @@ class LocalGains:
     output_degree : int
         Bezier degree D of the output matrices in the normalized phase, 0..:data:`MAX_OUTPUT_DEGREE`.
         Default 0 (constant matrices, the paper's controller).
+    impact_correction : float
+        Dimensionless, in :data:`IMPACT_CORRECTION_BOUNDS`. Post-impact output correction (an extension
+        beyond the paper, :class:`biped_core.controllers.OutputZeroingController`): the output error
+        measured at the start of a step is blended out over this fraction of the step's theta range
+        instead of being fed back at once. Default 0 (the paper's law). It changes the Poincaré map, so
+        it is part of the gain set (the tuner tunes xi for a given value).
     """
 
     subsystem: str
@@ -211,6 +220,7 @@ class LocalGains:
     k0: float = DEFAULT_K0
     k1: float = DEFAULT_K1
     output_degree: int = 0
+    impact_correction: float = 0.0
 
     def __post_init__(self):
         if self.subsystem not in ("human", "prosthesis"):
@@ -225,7 +235,7 @@ class LocalGains:
             H = _coefficients(f"{st_name}.H", sg.H, (sub.nu, sub.nq), degree)
             Hi = _coefficients(f"{st_name}.H_imu", sg.H_imu, (sub.nu, n_imu), degree) if n_imu else empty
             object.__setattr__(self, st_name, StanceGains(H, Hi))
-        for name, (lo, hi) in (("k0", K0_BOUNDS), ("k1", K1_BOUNDS)):
+        for name, (lo, hi) in (("k0", K0_BOUNDS), ("k1", K1_BOUNDS), ("impact_correction", IMPACT_CORRECTION_BOUNDS)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and lo <= v <= hi):
                 raise ParameterError(f"{name} = {v!r} must be a finite number in [{lo:g}, {hi:g}]")
@@ -238,7 +248,7 @@ class LocalGains:
 
     def to_parameters(self) -> dict:
         """Flat ROS parameter dict: ``{'right_stance.H': [...], ..., 'k0': ..., 'k1': ..., 'output_degree': D}``."""
-        out = {"k0": self.k0, "k1": self.k1, "output_degree": self.output_degree}
+        out = {"k0": self.k0, "k1": self.k1, "output_degree": self.output_degree, "impact_correction": self.impact_correction}
         for st_name in ("right_stance", "left_stance"):
             sg = getattr(self, st_name)
             out[f"{st_name}.H"] = [float(v) for v in sg.H.ravel()]
@@ -250,13 +260,14 @@ class LocalGains:
     def from_parameters(cls, subsystem: str, params: dict) -> "LocalGains":
         """Inverse of :meth:`to_parameters`; raises :class:`ParameterError` naming a missing or bad key.
 
-        ``output_degree`` may be left out (then 0: the files written before it existed load unchanged).
+        ``output_degree`` and ``impact_correction`` may be left out (then 0: the files written before they
+        existed load unchanged).
         """
         names = cls.parameter_names(subsystem)
         unknown = sorted(set(params) - set(names))
         if unknown:
             raise ParameterError(f"unknown {subsystem} controller parameter(s) {unknown}; known: {sorted(names)}")
-        missing = sorted(set(names) - set(params) - {"output_degree"})
+        missing = sorted(set(names) - set(params) - {"output_degree", "impact_correction"})
         if missing:
             raise ParameterError(f"missing {subsystem} controller parameter(s) {missing}")
         stances = {}
@@ -264,11 +275,11 @@ class LocalGains:
             imu = params.get(f"{st_name}.H_imu", [])
             stances[st_name] = StanceGains(params[f"{st_name}.H"], imu)
         return cls(subsystem, stances["right_stance"], stances["left_stance"], params["k0"], params["k1"],
-                   params.get("output_degree", 0))
+                   params.get("output_degree", 0), params.get("impact_correction", 0.0))
 
     @staticmethod
     def parameter_names(subsystem: str) -> tuple[str, ...]:
-        names = ["k0", "k1", "output_degree", "right_stance.H", "left_stance.H"]
+        names = ["k0", "k1", "output_degree", "impact_correction", "right_stance.H", "left_stance.H"]
         if subsystem == "prosthesis":
             names += ["right_stance.H_imu", "left_stance.H_imu"]
         return tuple(names)
@@ -301,8 +312,9 @@ def xi_from_gains(human: LocalGains, prosthesis: LocalGains) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def gains_from_xi(xi, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1, degree: int | None = None) -> tuple[LocalGains, LocalGains]:
-    """Inverse of :func:`xi_from_gains` (the PD gains are not part of xi).
+def gains_from_xi(xi, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1, degree: int | None = None,
+                  impact_correction: float = 0.0) -> tuple[LocalGains, LocalGains]:
+    """Inverse of :func:`xi_from_gains` (the PD gains and the impact correction are not part of xi).
 
     The output degree is read from the length of xi ((D + 1) * 78); pass ``degree`` to insist on one.
     """
@@ -327,8 +339,8 @@ def gains_from_xi(xi, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1, degree:
         hum[st_name] = StanceGains(H1, np.zeros(H1.shape[:-1] + (0,)))
         pro[st_name] = StanceGains(H2, Hh)
     return (
-        LocalGains("human", hum["right_stance"], hum["left_stance"], k0, k1, found),
-        LocalGains("prosthesis", pro["right_stance"], pro["left_stance"], k0, k1, found),
+        LocalGains("human", hum["right_stance"], hum["left_stance"], k0, k1, found, impact_correction),
+        LocalGains("prosthesis", pro["right_stance"], pro["left_stance"], k0, k1, found, impact_correction),
     )
 
 

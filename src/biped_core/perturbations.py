@@ -32,6 +32,7 @@ import numpy as np
 from .errors import ParameterError
 from .layout import HUMAN, NU, NX, N_PSI, PROSTHESIS, Stance, Subsystem
 from .measurements import ProsthesisMeasurement, measure_human, measure_prosthesis
+from .simulate import reset_controller
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,10 @@ class NoisyProsthesisImu:
         self._ws = controller.model.create_workspace()
         self.calls = 0
 
+    def reset(self) -> None:
+        """Reset the wrapped controller's memory (the noise generator runs on: a new draw each run)."""
+        reset_controller(self.controller)
+
     def __call__(self, t: float, x: np.ndarray, stance: Stance) -> np.ndarray:
         c, ws = self.controller, self._ws
         self.calls += 1
@@ -133,6 +138,11 @@ class DelayedCommand:
         self.ticks = int(ticks)
         self._idx = list(subsystem.u_idx)
         self._queue: deque = deque()
+
+    def reset(self) -> None:
+        """Empty the delay line and reset the wrapped controller's memory."""
+        self._queue.clear()
+        reset_controller(self.controller)
 
     def __call__(self, t: float, x: np.ndarray, stance: Stance) -> np.ndarray:
         u = np.array(self.controller(t, x, stance), dtype=float)

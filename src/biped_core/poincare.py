@@ -263,51 +263,113 @@ def _closed_loop(ph: PhaseLinearization, L: dict, k0: dict, k1: dict, with_sens:
     return A, factors
 
 
-def _integrate(ph: PhaseLinearization, A: np.ndarray, n_par: int, forcing):
-    """RK4 on dPhi/dt = A_cl Phi and, if ``forcing`` is given, dS_k/dt = A_cl S_k + (dA_cl/dxi_k) Phi
-    over one stance phase; ``forcing(g, P) -> (n_par, 18, 18)`` is (dA_cl/dxi_k) P at grid point g."""
+def _integrate(ph: PhaseLinearization, A: np.ndarray, n_par: int, forcing, drive=None, drive_sens=None):
+    """RK4 on dPhi/dt = A_cl Phi (+ F) and, if ``forcing`` is given, dS_k/dt = A_cl S_k + (dA_cl/dxi_k) Phi
+    (+ dF/dxi_k) over one stance phase; ``forcing(g, P) -> (n_par, 18, 18)`` is (dA_cl/dxi_k) P at grid
+    point g. ``drive`` (G, 18, 18): the term F(t) delta x_0 of a law that depends on the state at the start
+    of the phase (the impact correction, :func:`_impact_drive`); ``drive_sens(g) -> (n_par, 18, 18)``: its
+    xi-derivatives."""
     n = ph.n_steps
     h = ph.period / n
     Phi = np.eye(NX)
+    if drive is None:
+        def F(g):
+            return 0.0
+    else:
+        def F(g):
+            return drive[g]
     if forcing is None:
         for j in range(n):
-            A0, A1, A2 = A[2 * j], A[2 * j + 1], A[2 * j + 2]
-            k1_ = A0 @ Phi
-            k2_ = A1 @ (Phi + 0.5 * h * k1_)
-            k3_ = A1 @ (Phi + 0.5 * h * k2_)
-            k4_ = A2 @ (Phi + h * k3_)
+            g0, g1, g2 = 2 * j, 2 * j + 1, 2 * j + 2
+            A0, A1, A2 = A[g0], A[g1], A[g2]
+            k1_ = A0 @ Phi + F(g0)
+            k2_ = A1 @ (Phi + 0.5 * h * k1_) + F(g1)
+            k3_ = A1 @ (Phi + 0.5 * h * k2_) + F(g1)
+            k4_ = A2 @ (Phi + h * k3_) + F(g2)
             Phi = Phi + (h / 6.0) * (k1_ + 2 * k2_ + 2 * k3_ + k4_)
         return Phi, None
+    if drive_sens is None:
+        def dF(g):
+            return 0.0
+    else:
+        dF = drive_sens
     S = np.zeros((n_par, NX, NX))
     for j in range(n):
         g0, g1, g2 = 2 * j, 2 * j + 1, 2 * j + 2
         A0, A1, A2 = A[g0], A[g1], A[g2]
-        k1p = A0 @ Phi
-        k1s = A0 @ S + forcing(g0, Phi)
+        dF0, dF1, dF2 = dF(g0), dF(g1), dF(g2)
+        k1p = A0 @ Phi + F(g0)
+        k1s = A0 @ S + forcing(g0, Phi) + dF0
         P2, S2 = Phi + 0.5 * h * k1p, S + 0.5 * h * k1s
-        k2p = A1 @ P2
-        k2s = A1 @ S2 + forcing(g1, P2)
+        k2p = A1 @ P2 + F(g1)
+        k2s = A1 @ S2 + forcing(g1, P2) + dF1
         P3, S3 = Phi + 0.5 * h * k2p, S + 0.5 * h * k2s
-        k3p = A1 @ P3
-        k3s = A1 @ S3 + forcing(g1, P3)
+        k3p = A1 @ P3 + F(g1)
+        k3s = A1 @ S3 + forcing(g1, P3) + dF1
         P4, S4 = Phi + h * k3p, S + h * k3s
-        k4p = A2 @ P4
-        k4s = A2 @ S4 + forcing(g2, P4)
+        k4p = A2 @ P4 + F(g2)
+        k4s = A2 @ S4 + forcing(g2, P4) + dF2
         Phi = Phi + (h / 6.0) * (k1p + 2 * k2p + 2 * k3p + k4p)
         S = S + (h / 6.0) * (k1s + 2 * k2s + 2 * k3s + k4s)
     return Phi, S
 
 
-def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
-    """RK4 on dPhi/dt = A_cl Phi (and the forward sensitivities) over one stance phase.
+def _impact_drive(ph: PhaseLinearization, L: dict, k0: dict, k1: dict, beta: float, with_sens: bool):
+    """The impact correction's term of the variational equation (degree-0 outputs).
+
+    Linearized on the orbit (where e_0 = v_0 = 0, so the correction and every derivative through
+    theta^+, d or s vanish), the law of :class:`~biped_core.controllers.OutputZeroingController` adds
+
+        delta u_i(t) = D_i^-1 L_i N_i(t) delta x_0,
+        N_i(t) = (k0 b_0 + k1 dtheta b_0' / d + dtheta^2 b_0'' / d^2) C_e(0)
+                 + (k0 d b_1 + k1 dtheta b_1' + dtheta^2 b_1'' / d) C_de(0) / dtheta(0),
+
+    (b at s = (theta(t) - theta(0)) / d, d = beta (theta_end - theta_start)), so dPhi/dt = A_cl Phi + F
+    with F = sum_i B_i D_i^-1 L_i N_i. Returns F (G, 18, 18) and, with sensitivities, per subsystem
+    (BD, R_N) with dF/dL_ab = BD[:, :, a] R_N[:, b, :] (the derivative of D^-1 L with D = L Gamma:
+    D^-1 E_ab (N - Gamma D^-1 L N)).
+    """
+    from .controllers import correction_basis
+
+    th0, th1 = ph.theta_range
+    d = beta * (th1 - th0)
+    s = (ph.theta - ph.theta[0]) / d
+    b = np.array([correction_basis(v) for v in s])  # (G, 6)
+    dth = ph.dtheta
+    F = np.zeros((ph.t.size, NX, NX))
+    factors = {}
+    for sub in SUBSYSTEMS:
+        name = sub.name
+        c0 = k0[name] * b[:, 0] + k1[name] * dth * b[:, 2] / d + dth**2 * b[:, 4] / d**2
+        c1 = k0[name] * d * b[:, 1] + k1[name] * dth * b[:, 3] + dth**2 * b[:, 5] / d
+        N = c0[:, None, None] * ph.C_e[name][0][None] + c1[:, None, None] * (ph.C_de[name][0] / dth[0])[None]
+        Li, G = L[name], ph.gamma[name]
+        Dinv = np.linalg.inv(np.einsum("an,gnc->gac", Li, G))
+        W = np.einsum("gab,bn,gnj->gaj", Dinv, Li, N)
+        Bi = ph.B_f[:, :, list(sub.u_idx)]
+        F += np.einsum("gia,gaj->gij", Bi, W)
+        if with_sens:
+            factors[name] = (np.einsum("gia,gab->gib", Bi, Dinv), N - np.einsum("gnc,gcj->gnj", G, W))
+    return F, factors
+
+
+def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool, impact_correction: float = 0.0):
+    """RK4 on dPhi/dt = A_cl Phi (+ the impact correction's drive) and the forward sensitivities over
+    one stance phase.
 
     Returns Phi (18, 18) and, with sensitivities, S (n_params_phase, 18, 18) ordered as
     [(HUMAN, a, b) row-major..., (PROSTHESIS, a, b) row-major...].
     """
     A, fac = _closed_loop(ph, L, k0, k1, with_sens)
+    drive, dfac = (None, None) if impact_correction <= 0 else _impact_drive(ph, L, k0, k1, impact_correction, with_sens)
     if not with_sens:
-        return _integrate(ph, A, 0, None)
+        return _integrate(ph, A, 0, None, drive)
     n_par = sum(3 * fac[s.name][1].shape[1] for s in SUBSYSTEMS)
+
+    def drive_sens(g):
+        """dF/dxi_k at grid point g for every parameter k: (n_par, 18, 18)."""
+        return np.concatenate([np.einsum("ia,bj->abij", dfac[sub.name][0][g], dfac[sub.name][1][g]).reshape(-1, NX, NX)
+                               for sub in SUBSYSTEMS])
 
     def forcing(g, P):
         """(dA_cl/dxi_k) P for every parameter k at grid point g: (n_par, 18, 18)."""
@@ -318,7 +380,7 @@ def _flow(ph: PhaseLinearization, L, k0, k1, with_sens: bool):
             blocks.append(-np.einsum("ia,bj->abij", BD[g], RP).reshape(-1, NX, NX))
         return np.concatenate(blocks)
 
-    return _integrate(ph, A, n_par, forcing)
+    return _integrate(ph, A, n_par, forcing, drive, None if drive is None else drive_sens)
 
 
 def _closed_loop_scheduled(ph: PhaseLinearization, C: dict, k0: dict, k1: dict, with_sens: bool):
@@ -430,7 +492,8 @@ def section_basis(lin: OrbitLinearization, stance: Stance = Stance.RIGHT) -> np.
     return U[:, :NX - 1]
 
 
-def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, sensitivity: bool = False) -> JacobianResult:
+def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, sensitivity: bool = False,
+             impact_correction: float = 0.0) -> JacobianResult:
     """A(xi) (and dA/dxi) of the two-step Poincaré map at the invariant fixed point.
 
     Parameters
@@ -443,12 +506,22 @@ def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAU
         PD gains of the output dynamics (per subsystem name if a dict).
     sensitivity : bool
         Also compute dA/dxi (len(xi), 18, 18).
+    impact_correction : float
+        ``LocalGains.impact_correction`` beta in [0, 1] of both controllers (0: the paper's law); the
+        correction's term enters each phase's variational equation (:func:`_impact_drive`). Constant
+        output matrices (D = 0) only.
     """
     t0 = time.perf_counter()
     xi = np.asarray(xi, dtype=float)
     if xi.ndim != 1 or xi.size == 0 or xi.size % N_XI:
         raise ValueError(f"xi must have shape ((D + 1) * {N_XI},) for an output degree D >= 0, got {xi.shape}")
     degree = degree_of_xi(xi)
+    beta = float(impact_correction)
+    if not (np.isfinite(beta) and 0.0 <= beta <= 1.0):
+        raise ValueError(f"impact_correction must be in [0, 1], got {impact_correction!r}")
+    if beta > 0 and degree > 0:
+        raise NotImplementedError("the impact correction's linearization is for constant output matrices (D = 0) only; "
+                                  "tune phase-scheduled outputs with impact_correction = 0")
     if degree > 0 and lin.phases[Stance.RIGHT].theta is None:
         raise ValueError("this OrbitLinearization has no theta(t) along the orbit; rebuild it with linearize_orbit")
     k0d, k1d = _gain_dicts(k0, k1)
@@ -458,7 +531,7 @@ def jacobian(lin: OrbitLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAU
     for stance in (Stance.RIGHT, Stance.LEFT):
         ph = lin.phases[stance]
         L = {s.name: Ls[(s.name, stance)] for s in SUBSYSTEMS}
-        Phi, S = flow(ph, L, k0d, k1d, sensitivity)
+        Phi, S = flow(ph, L, k0d, k1d, sensitivity) if beta == 0 else _flow(ph, L, k0d, k1d, sensitivity, beta)
         DS = ph.reset @ ph.saltation
         maps[stance] = DS @ Phi
         if sensitivity:

@@ -23,18 +23,21 @@ def poincare_map(model, gait, controller, x: np.ndarray, *, rtol: float = FD_RTO
     return res.steps[-1].x_plus
 
 
-def fd_jacobian(model, gait, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_STATE_STEP) -> np.ndarray:
-    """Central differences (18, 18) of the nonlinear Poincaré map at x* (36 two-step simulations)."""
-    ctrl = decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1)
+def fd_jacobian(model, gait, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_STATE_STEP, impact_correction: float = 0.0,
+                rtol: float = FD_RTOL) -> np.ndarray:
+    """Central differences (18, 18) of the nonlinear Poincaré map at x* (36 two-step simulations; the
+    controller is reset at the start of each, so the impact correction records its own first step)."""
+    ctrl = decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1, impact_correction=impact_correction)
     A = np.zeros((NX, NX))
     for j in range(NX):
         e = np.zeros(NX)
         e[j] = step
-        A[:, j] = (poincare_map(model, gait, ctrl, gait.x_star + e) - poincare_map(model, gait, ctrl, gait.x_star - e)) / (2 * step)
+        A[:, j] = (poincare_map(model, gait, ctrl, gait.x_star + e, rtol=rtol) - poincare_map(model, gait, ctrl, gait.x_star - e, rtol=rtol)) / (2 * step)
     return A
 
 
-def fd_sensitivity_error(lin, xi, dA, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_PARAM_STEP, params=None) -> float:
+def fd_sensitivity_error(lin, xi, dA, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: float = FD_PARAM_STEP, params=None,
+                         impact_correction: float = 0.0) -> float:
     """max |dA - dA_fd| / max |dA_fd| over the given parameters (default all len(xi), any output degree):
     central differences of A."""
     from .poincare import jacobian
@@ -45,7 +48,8 @@ def fd_sensitivity_error(lin, xi, dA, *, k0=DEFAULT_K0, k1=DEFAULT_K1, step: flo
     for k in params:
         e = np.zeros_like(xi)
         e[k] = step
-        d = (jacobian(lin, xi + e, k0=k0, k1=k1).A - jacobian(lin, xi - e, k0=k0, k1=k1).A) / (2 * step)
+        kw = {"k0": k0, "k1": k1, "impact_correction": impact_correction}
+        d = (jacobian(lin, xi + e, **kw).A - jacobian(lin, xi - e, **kw).A) / (2 * step)
         num = max(num, float(np.abs(dA[k] - d).max()))
         den = max(den, float(np.abs(d).max()))
     return num / den

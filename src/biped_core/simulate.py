@@ -221,6 +221,15 @@ def _start_point(model, ws, t, x, stance, controller):
     return u, last_contact_force(ws)
 
 
+def reset_controller(controller) -> None:
+    """``controller.reset()`` if the controller has memory (a ``reset`` method: the impact correction of
+    :class:`~biped_core.controllers.OutputZeroingController`, a filter, a delay line); the simulators
+    call it at their start, so a controller object can run several simulations."""
+    reset = getattr(controller, "reset", None)
+    if callable(reset):
+        reset()
+
+
 def simulate(
     model: BipedModel,
     x0: np.ndarray,
@@ -258,6 +267,7 @@ def simulate(
     opts = options or SimOptions()
     ws = workspace or model.create_workspace()
     x = check_vector("initial state x0", x0, NX)
+    reset_controller(controller)
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
     stance = Stance(stance0)
@@ -568,6 +578,7 @@ def simulate_sampled(
     from .loop import Plant  # the plant step of the closed loop (it imports this module)
 
     x = check_vector("initial state x0", x0, NX)
+    reset_controller(controller)
     plant = Plant(model, HybridState(0.0, x, Stance(stance0)), dt, options)
     ws = plant.ws
     rec = _Recorder()
@@ -587,6 +598,7 @@ def simulate_sampled(
 
 
 __all__ = [
+    "reset_controller",
     "Controller",
     "SimOptions",
     "StepRecord",

@@ -152,7 +152,7 @@ def _controller_types(subsystem) -> dict[str, type]:
     py_type = {"double": float, "string": str, "bool": bool, "int": int}
     types: dict[str, type] = {spec.name: py_type[spec.type] for spec in node_parameters(subsystem)}
     for name in LocalGains.parameter_names(subsystem.name):
-        types[name] = float if name in ("k0", "k1") else int if name == "output_degree" else list
+        types[name] = float if name in ("k0", "k1", "impact_correction") else int if name == "output_degree" else list
     types["use_sim_time"] = bool
     return types
 

@@ -74,6 +74,7 @@ class BipedJacobian:
     T: np.ndarray = field(default=None)
     evaluations: int = 0
     seconds: float = 0.0
+    impact_correction: float = 0.0
 
     def __post_init__(self):
         from biped_core.poincare import section_basis
@@ -95,7 +96,7 @@ class BipedJacobian:
         key = np.asarray(xi, dtype=float).tobytes()
         if key != self._key or (sensitivity and self._val["dA"] is None):
             t0 = time.perf_counter()
-            J = jacobian(self.lin, xi, k0=self.k0, k1=self.k1, sensitivity=sensitivity)
+            J = jacobian(self.lin, xi, k0=self.k0, k1=self.k1, sensitivity=sensitivity, impact_correction=self.impact_correction)
             VR, VL = self.V_R, self.V_L
             MR, ML = J.step_maps[Stance.RIGHT], J.step_maps[Stance.LEFT]
             self._val = {
@@ -193,6 +194,7 @@ def tune_biped(
     verbose: bool | int = False,
     output_degree: int = 0,
     max_condition: float | None = DEFAULT_MAX_CONDITION,
+    impact_correction: float = 0.0,
     **tune_options,
 ) -> BipedTuning:
     """Run the iterative BMI on the biped from xi0 (default: :func:`biped_core.gains.initial_gains`).
@@ -214,6 +216,9 @@ def tune_biped(
         the same projection, with the bound ``TUNE_CONDITION_FACTOR`` (3) times larger, is applied to
         every candidate of the iteration (``tune(project=...)``), so that every iterate keeps it. None:
         start from xi0 as given, no bound.
+    impact_correction : float
+        ``LocalGains.impact_correction`` of both controllers (0: the paper's law): xi is tuned for the law
+        with the post-impact correction, whose exact Jacobian :func:`biped_core.poincare.jacobian` gives.
     tune_options
         Passed to :func:`bmi_tuner.tune` / :func:`bmi_tuner.tune_product` (e.g. ``kappa``).
     """
@@ -223,7 +228,7 @@ def tune_biped(
     degree = check_degree(output_degree)
     xi0 = xi_from_gains(*initial_gains(k0=k0, k1=k1)) if xi0 is None else np.asarray(xi0, dtype=float)
     xi0 = elevate_xi(xi0, degree)
-    bj = BipedJacobian(lin, k0, k1)
+    bj = BipedJacobian(lin, k0, k1, impact_correction=impact_correction)
     try:
         rho0 = bj.spectral_radius(xi0)
     except (ValueError, np.linalg.LinAlgError):  # a singular decoupling matrix at xi0: no law there at all
@@ -254,7 +259,7 @@ def tune_biped(
         res = tune(bj.A, bj.dA, xi_start, **opts)
     else:
         res = tune_product(bj.factors, bj.factor_sensitivities, xi_start, **opts)
-    hum, pro = gains_from_xi(res.xi, k0=k0, k1=k1)
+    hum, pro = gains_from_xi(res.xi, k0=k0, k1=k1, impact_correction=impact_correction)
     return BipedTuning(
         result=res,
         xi0=xi0,
@@ -274,11 +279,11 @@ def tune_biped(
 
 def refine_biped(lin: OrbitLinearization, xi: np.ndarray, *, k0: float = DEFAULT_K0, k1: float = DEFAULT_K1,
                  horizon: int = 10, max_iter: int = 200, time_limit: float | None = 600.0, progress=None,
-                 verbose: bool = False):
+                 verbose: bool = False, impact_correction: float = 0.0):
     """Transient-growth refinement (:func:`bmi_tuner.refine.refine_transient`) of the biped's xi, in the
     same balanced section coordinates as :func:`tune_biped`. An extension beyond the paper."""
     from .refine import refine_transient
 
-    bj = BipedJacobian(lin, k0, k1)
+    bj = BipedJacobian(lin, k0, k1, impact_correction=impact_correction)
     return refine_transient(bj.A, bj.dA, xi, horizon=horizon, max_iter=max_iter, time_limit=time_limit,
                             progress=progress, verbose=verbose)

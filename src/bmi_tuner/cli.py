@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -49,6 +50,9 @@ def main(argv=None) -> int:
                         "D: (D + 1) * 78, e.g. 312 for 3); see docs/output_degree.md")
     p.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain of both controllers, 1/s^2 ({DEFAULT_K0:g})")
     p.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain of both controllers, 1/s ({DEFAULT_K1:g})")
+    p.add_argument("--impact-correction", type=float, default=0.0, metavar="BETA",
+                   help="tune for the law with the post-impact output correction over BETA of each step (0..1; 0: the "
+                   "paper's law); written into the gains (impact_correction); needs --no-proof --no-basin for now")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
@@ -99,6 +103,15 @@ def main(argv=None) -> int:
     except ParameterError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    beta = args.impact_correction
+    if not (math.isfinite(beta) and 0.0 <= beta <= 1.0):
+        print(f"error: --impact-correction must be in [0, 1], got {beta}", file=sys.stderr)
+        return 2
+    if beta > 0 and (args.output_degree > 0 or not args.no_proof or not args.no_basin):
+        print("error: --impact-correction > 0 needs --output-degree 0, --no-proof and --no-basin (the proof walks and the "
+              "basin bisections build their controllers from xi without it; check the walks with bench/robustness.py "
+              "--tuned OUT.yaml)", file=sys.stderr)
+        return 2
     try:
         gait = Gait.load(args.gait)
         subject = subject_or_default(args.subject)
@@ -118,7 +131,7 @@ def main(argv=None) -> int:
     tuning = tune_biped(lin, xi0, k0=args.k0, k1=args.k1, method=args.method, w=args.w, max_iter=args.max_iter,
                         trust_radius=args.trust_radius, output_degree=args.output_degree,
                         target=args.target, max_condition=None if args.no_start_repair else DEFAULT_MAX_CONDITION,
-                        progress=lambda r: print(format_record(r), flush=True))
+                        impact_correction=beta, progress=lambda r: print(format_record(r), flush=True))
     xi0 = tuning.xi0  # elevated to the output degree
     res = tuning.result
     if tuning.start_repair is not None and tuning.start_repair.repaired:
@@ -143,6 +156,7 @@ def main(argv=None) -> int:
         "trust_radius": args.trust_radius,
         "k0": args.k0,
         "k1": args.k1,
+        "impact_correction": beta,
         "gait": str(gait_path),
         "subject": subject.as_dict(),
         "rho_initial": tuning.rho_initial,
@@ -176,7 +190,7 @@ def main(argv=None) -> int:
     xi_bmi = tuning.xi
     xi_final = xi_bmi
     if not args.no_refine:
-        ref = refine_biped(lin, xi_bmi, k0=args.k0, k1=args.k1, time_limit=args.refine_time,
+        ref = refine_biped(lin, xi_bmi, k0=args.k0, k1=args.k1, time_limit=args.refine_time, impact_correction=beta,
                            progress=lambda line: print(line, flush=True))
         report["refinement"] = {
             "note": "extension beyond the paper: BFGS on ||A^10||_F^(1/10) (balanced section coordinates) from the BMI result",
@@ -189,25 +203,25 @@ def main(argv=None) -> int:
         print(f"refinement: {ref.status}: {ref.message} ({ref.elapsed:.0f} s)")
         if ref.spectral_radius < tuning.rho_final:
             xi_final = ref.xi
-    hum, pro = gains_from_xi(xi_final, k0=args.k0, k1=args.k1)
+    hum, pro = gains_from_xi(xi_final, k0=args.k0, k1=args.k1, impact_correction=beta)
     comment = (f"Tuned by bmi-tune ({args.method} BMI{'' if args.no_refine else ' + transient refinement'}) on {gait_path.name}"
                f" for subject {subject.name} ({subject.fingerprint()}):\n"
-               f"rho(A) {tuning.rho_initial:.4f} -> {jacobian(lin, xi_final, k0=args.k0, k1=args.k1).spectral_radius:.4f}")
+               f"rho(A) {tuning.rho_initial:.4f} -> {jacobian(lin, xi_final, k0=args.k0, k1=args.k1, impact_correction=beta).spectral_radius:.4f}")
     out = write_gains_yaml(args.out, hum, pro, comment)
-    bmi_out = write_gains_yaml(args.out.with_name(args.out.stem + "_bmi" + args.out.suffix), *gains_from_xi(xi_bmi, k0=args.k0, k1=args.k1),
+    bmi_out = write_gains_yaml(args.out.with_name(args.out.stem + "_bmi" + args.out.suffix), *gains_from_xi(xi_bmi, k0=args.k0, k1=args.k1, impact_correction=beta),
                                f"Paper's BMI only (no refinement), rho {tuning.rho_final:.4f}")
     np.save(args.out.with_suffix(".xi.npy"), xi_final)
     print(f"wrote {out} and {bmi_out}")
-    report["rho_shipped"] = float(jacobian(lin, xi_final, k0=args.k0, k1=args.k1).spectral_radius)
+    report["rho_shipped"] = float(jacobian(lin, xi_final, k0=args.k0, k1=args.k1, impact_correction=beta).spectral_radius)
     report["gains_file"] = str(out)
 
     from biped_core.verification import max_transient_gain
 
-    A0 = jacobian(lin, xi0, k0=args.k0, k1=args.k1).A
-    A1 = jacobian(lin, xi_final, k0=args.k0, k1=args.k1).A
+    A0 = jacobian(lin, xi0, k0=args.k0, k1=args.k1, impact_correction=beta).A
+    A1 = jacobian(lin, xi_final, k0=args.k0, k1=args.k1, impact_correction=beta).A
     report["max_transient_gain"] = max_transient_gain(A1)
     report["max_transient_gain_initial"] = max_transient_gain(A0)
-    report["max_transient_gain_bmi"] = max_transient_gain(jacobian(lin, xi_bmi, k0=args.k0, k1=args.k1).A)
+    report["max_transient_gain_bmi"] = max_transient_gain(jacobian(lin, xi_bmi, k0=args.k0, k1=args.k1, impact_correction=beta).A)
     print(f"max_k ||A^k||_2: initial {report['max_transient_gain_initial']:.3g}, BMI {report['max_transient_gain_bmi']:.3g}, "
           f"shipped {report['max_transient_gain']:.3g}")
     if not args.no_proof:

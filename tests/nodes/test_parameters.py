@@ -171,7 +171,7 @@ def test_gain_parameters_are_declared_typed_and_documented(human_rig, prosthesis
         for name in names:
             d = rig.node.describe_parameter(name)
             assert d.description and d.additional_constraints, name
-            want = (ParameterType.PARAMETER_DOUBLE if name in ("k0", "k1") else
+            want = (ParameterType.PARAMETER_DOUBLE if name in ("k0", "k1", "impact_correction") else
                     ParameterType.PARAMETER_INTEGER if name == "output_degree" else ParameterType.PARAMETER_DOUBLE_ARRAY)
             assert d.type == want, name
         values = {n: rig.node.get_parameter(n).value for n in names}
