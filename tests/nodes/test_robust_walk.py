@@ -56,3 +56,27 @@ def test_the_prosthesis_filters_its_imu_angles_in_the_graph_as_offline(ros_env, 
     print(f"\nfiltered IMU angles, {STEPS} steps: |ros - offline filtered| = {err:.3g}, |ros - offline raw| = {gap:.3g}")
     assert err <= TOL
     assert gap > 100 * TOL
+
+
+def test_gains_with_the_impact_correction_walk_in_the_graph_as_offline(ros_env, tmp_path, model):
+    """A gain file with ``impact_correction: 0.5`` (the tuned xi): both controller nodes run the corrected
+    law (the parameter is part of the gain set) and the lockstep run from the paper's perturbation equals
+    the offline sampled simulation of the same gains (to TOL); the uncorrected law is farther away."""
+    from biped_core.gains_io import write_gains_yaml
+
+    from .test_tuned_walk import STEPS, TOL, TUNED
+
+    h, p = load_gains_yaml(TUNED)
+    gains = (h.with_changes(impact_correction=0.5), p.with_changes(impact_correction=0.5))
+    path = write_gains_yaml(tmp_path / "corrected.yaml", *gains, "tuned xi, impact correction 0.5")
+    proc, s = biped_run(ros_env, tmp_path, "--gains", str(path))
+    assert_walk_matches_offline(s, model, gains, "tuned + impact correction")
+    from biped_core.layout import COORDINATE_NAMES, NQ
+    from biped_core.simulate import simulate_sampled
+
+    from .offline import controllers_for, sampled_controller
+
+    x0 = np.asarray(s.initial_state).copy()
+    x0[NQ + COORDINATE_NAMES.index("torso_roll")] += np.deg2rad(-2.0)
+    raw = simulate_sampled(model, x0, sampled_controller(model, *controllers_for((h, p))), STEPS, dt=s.control_period)
+    assert np.abs(s.impact_states - raw.impact_states).max() > 100 * TOL
