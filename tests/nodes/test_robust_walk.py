@@ -30,6 +30,7 @@ def test_robust_gains_walk_in_lockstep_from_the_paper_perturbation(ros_env, tmp_
     assert not np.allclose(gains[1].right_stance.H_imu, tuned[1].right_stance.H_imu)
 
 
+@pytest.mark.slow  # a second graph launch (~15 s): the suite's default run stays within its 5 minutes
 def test_the_prosthesis_filters_its_imu_angles_in_the_graph_as_offline(ros_env, tmp_path, model):
     """``--imu-filter-tau 0.1``: the prosthesis node runs its thigh-IMU angles through the complementary
     filter (biped_core.estimation) and the lockstep run equals the offline sampled simulation whose
@@ -58,6 +59,7 @@ def test_the_prosthesis_filters_its_imu_angles_in_the_graph_as_offline(ros_env, 
     assert gap > 100 * TOL
 
 
+@pytest.mark.slow  # a third graph launch, like the one above
 def test_gains_with_the_impact_correction_walk_in_the_graph_as_offline(ros_env, tmp_path, model):
     """A gain file with ``impact_correction: 0.5`` (the tuned xi): both controller nodes run the corrected
     law (the parameter is part of the gain set) and the lockstep run from the paper's perturbation equals
