@@ -236,11 +236,19 @@ def linearize_disturbances(model: BipedModel, lin: OrbitLinearization, *, n_coar
     return DisturbanceLinearization(lin, forcing, ground, mimp, f0, section_basis(lin), time.perf_counter() - t0)
 
 
-def _phase_response(dlin: DisturbanceLinearization, stance: Stance, L: dict, k0: dict, k1: dict, with_sens: bool):
+def _phase_response(dlin: DisturbanceLinearization, stance: Stance, L: dict, k0: dict, k1: dict, with_sens: bool,
+                    impact_correction: float = 0.0):
     """RK4 of Z' = A_cl Z + F(t) (Z(0) = 0) and its xi-sensitivities over one stance phase.
 
     Returns Z(T) (18, N_CHANNELS) and W (n_par_phase, 18, N_CHANNELS) (None without sensitivities), in
     the parameter order of :func:`biped_core.poincare._flow`.
+
+    With the impact correction (beta > 0) the channels that start at zero state are unchanged except
+    the IMU bias: the prosthesis records its error at the start of the step bias included, so the
+    correction h carries b with weight b_0(s) and the bias's forcing becomes
+    -B D^-1 L (k0 - c_0(t)) S b, c_0 = k0 b_0 + k1 dtheta b_0' / d + dtheta^2 b_0'' / d^2 (the e_0
+    coefficient of :func:`biped_core.poincare._impact_drive`). The state-dependent part of the
+    correction enters through the step maps (:func:`biped_core.poincare.jacobian`).
     """
     ph = dlin.lin.phases[stance]
     A, fac = _closed_loop(ph, L, k0, k1, True)
@@ -252,15 +260,24 @@ def _phase_response(dlin: DisturbanceLinearization, stance: Stance, L: dict, k0:
     S_psi = np.zeros((n_e, N_PSI))
     S_psi[n_e - N_PSI:] = np.eye(N_PSI)
     k0p = k0[pro]
+    # the bias's weight in the fed-back error: k0 without the correction, k0 - c_0(t) with it
+    w_bias = np.full(G, k0p)
+    if impact_correction > 0:
+        from .controllers import correction_basis
+
+        th0, th1 = ph.theta_range
+        d = impact_correction * (th1 - th0)
+        b = np.array([correction_basis(v) for v in (ph.theta - ph.theta[0]) / d])
+        w_bias = w_bias - (k0p * b[:, 0] + k1[pro] * ph.dtheta * b[:, 2] / d + ph.dtheta**2 * b[:, 4] / d**2)
     F = np.zeros((G, NX, N_CHANNELS))
     F[:, :, _I_TORQUE] = ph.B_f
-    F[:, :, _I_IMU] = -k0p * np.einsum("gia,ab->gib", BD_p, L_p @ S_psi)
+    F[:, :, _I_IMU] = -w_bias[:, None, None] * np.einsum("gia,ab->gib", BD_p, L_p @ S_psi)
     F[:, :, _I_MASS["prosthesis"]] = dlin.mass_forcing[stance][:, :, 0]
     F[:, :, _I_MASS["human"]] = dlin.mass_forcing[stance][:, :, 1]
     # dF/dL_ab of the IMU columns: -BD[:, a] (k0 S - Gamma D^-1 L k0 S)[b, :] -- R_psi below.
     Dinv_p = np.linalg.inv(np.einsum("an,gnc->gac", L_p, ph.gamma[pro]))
     R_psi = np.zeros((G, n_e, N_CHANNELS))
-    R_psi[:, :, _I_IMU] = k0p * (S_psi[None] - np.einsum("gnc,gcb->gnb", ph.gamma[pro], Dinv_p @ (L_p @ S_psi)))
+    R_psi[:, :, _I_IMU] = w_bias[:, None, None] * (S_psi[None] - np.einsum("gnc,gcb->gnb", ph.gamma[pro], Dinv_p @ (L_p @ S_psi)))
     n, h = ph.n_steps, ph.period / ph.n_steps
     Z = np.zeros((NX, N_CHANNELS))
     n_par = sum(3 * fac[s.name][1].shape[1] for s in SUBSYSTEMS)
@@ -332,7 +349,8 @@ class StrideDisturbances:
     wall_s: float
 
 
-def stride_disturbances(dlin: DisturbanceLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, sensitivity: bool = False) -> StrideDisturbances:
+def stride_disturbances(dlin: DisturbanceLinearization, xi: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, sensitivity: bool = False,
+                        impact_correction: float = 0.0) -> StrideDisturbances:
     """A(xi) and E(xi) (and dA/dxi, dE/dxi) of the stride map at the nominal fixed point.
 
     Parameters
@@ -344,20 +362,22 @@ def stride_disturbances(dlin: DisturbanceLinearization, xi: np.ndarray, *, k0=DE
         PD gains of the output dynamics (as :func:`biped_core.poincare.jacobian`).
     sensitivity : bool
         Also compute dA/dxi and dE/dxi.
+    impact_correction : float
+        ``LocalGains.impact_correction`` of both controllers (0: the paper's law).
     """
     t0 = time.perf_counter()
     xi = np.asarray(xi, dtype=float)
     if xi.shape != (N_XI,) or not np.all(np.isfinite(xi)):
         raise ParameterError(f"xi must be a finite array of shape ({N_XI},), got shape {xi.shape}")
     lin = dlin.lin
-    J = jacobian(lin, xi, k0=k0, k1=k1, sensitivity=sensitivity)
+    J = jacobian(lin, xi, k0=k0, k1=k1, sensitivity=sensitivity, impact_correction=impact_correction)
     k0d, k1d = _gain_dicts(k0, k1)
     Ls = split_xi(xi)
     N, dN = {}, {}
     for stance in (Stance.RIGHT, Stance.LEFT):
         ph = lin.phases[stance]
         L = {s.name: Ls[(s.name, stance)] for s in SUBSYSTEMS}
-        Z, Wk = _phase_response(dlin, stance, L, k0d, k1d, sensitivity)
+        Z, Wk = _phase_response(dlin, stance, L, k0d, k1d, sensitivity, impact_correction)
         DS = ph.reset @ ph.saltation
         Nst = DS @ Z
         Nst[:, _I_GROUND[stance]] += dlin.ground_column[stance]
@@ -410,6 +430,10 @@ class DisturbedController:
         self.torque = np.asarray(torque, dtype=float).reshape(NU)
         self._ws = controller.model.create_workspace()
 
+    def reset(self) -> None:
+        """Reset the wrapped controllers' memory (the simulator calls it at its start)."""
+        self.controller.reset()
+
     def __call__(self, t, x, stance):
         from .measurements import measure_human, measure_prosthesis
 
@@ -422,7 +446,7 @@ class DisturbedController:
 
 
 def disturbed_map(model: BipedModel, gait, xi: np.ndarray, d: np.ndarray, *, k0=DEFAULT_K0, k1=DEFAULT_K1, rtol: float = 1e-13,
-                  x0: np.ndarray | None = None) -> np.ndarray:
+                  x0: np.ndarray | None = None, impact_correction: float = 0.0) -> np.ndarray:
     """P(x0, d): two steps of the full nonlinear hybrid model from the section under disturbance d.
 
     The plant is ``build_model`` with the mass scales 1 + d[mass]; the controllers are built on the
@@ -437,7 +461,8 @@ def disturbed_map(model: BipedModel, gait, xi: np.ndarray, d: np.ndarray, *, k0=
     plant = build_model(BodyParameters(
         **{**p.__dict__, "prosthesis_mass_scale": p.prosthesis_mass_scale + d[_I_MASS["prosthesis"]],
            "human_mass_scale": p.human_mass_scale + d[_I_MASS["human"]]}))
-    ctrl = DisturbedController(decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1), d[_I_IMU], d[_I_TORQUE])
+    ctrl = DisturbedController(decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1, impact_correction=impact_correction),
+                               d[_I_IMU], d[_I_TORQUE])
     opts = SimOptions(rtol=rtol, atol=rtol, ground_heights=(float(d[0]), float(d[1])))
     res = simulate(plant, gait.x_star if x0 is None else x0, ctrl, 2, options=opts)
     return res.steps[-1].x_plus
@@ -448,12 +473,14 @@ def disturbed_map(model: BipedModel, gait, xi: np.ndarray, d: np.ndarray, *, k0=
 FD_STEPS = np.array([1e-6, 1e-6, 1e-5, 1e-5] + [1e-6] * N_PSI + [1e-4] * NU)
 
 
-def fd_disturbance_columns(model: BipedModel, gait, xi: np.ndarray, channels=None, *, k0=DEFAULT_K0, k1=DEFAULT_K1) -> np.ndarray:
+def fd_disturbance_columns(model: BipedModel, gait, xi: np.ndarray, channels=None, *, k0=DEFAULT_K0, k1=DEFAULT_K1,
+                           impact_correction: float = 0.0, rtol: float = 1e-13) -> np.ndarray:
     """Central differences (18, len(channels)) of the nonlinear map in d at (x*, 0) (2 runs per channel)."""
     channels = range(N_CHANNELS) if channels is None else channels
+    kw = {"k0": k0, "k1": k1, "impact_correction": impact_correction, "rtol": rtol}
     cols = []
     for c in channels:
         e = np.zeros(N_CHANNELS)
         e[c] = FD_STEPS[c]
-        cols.append((disturbed_map(model, gait, xi, e, k0=k0, k1=k1) - disturbed_map(model, gait, xi, -e, k0=k0, k1=k1)) / (2 * FD_STEPS[c]))
+        cols.append((disturbed_map(model, gait, xi, e, **kw) - disturbed_map(model, gait, xi, -e, **kw)) / (2 * FD_STEPS[c]))
     return np.column_stack(cols)

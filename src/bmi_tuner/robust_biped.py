@@ -92,9 +92,10 @@ class BipedRobustSystem:
     skip_first_stride: bool = True
     evaluations: int = 0
     seconds: float = 0.0
+    impact_correction: float = 0.0
 
     def __post_init__(self):
-        self.bj = BipedJacobian(self.dlin.lin, self.k0, self.k1)
+        self.bj = BipedJacobian(self.dlin.lin, self.k0, self.k1, impact_correction=self.impact_correction)
         self.T = self.bj.T
         self.scale = np.array([c.level for c in CHANNELS]) * self.weights
         self.cols = np.flatnonzero(self.weights > 0)
@@ -102,7 +103,7 @@ class BipedRobustSystem:
 
     def evaluate(self, xi, sensitivity: bool) -> RobustModel:
         t0 = time.perf_counter()
-        r = stride_disturbances(self.dlin, xi, k0=self.k0, k1=self.k1, sensitivity=sensitivity)
+        r = stride_disturbances(self.dlin, xi, k0=self.k0, k1=self.k1, sensitivity=sensitivity, impact_correction=self.impact_correction)
         T, s, c = self.T, self.scale, self.cols
         A = (r.A_section / T[:, None]) * T[None, :]
         E = (r.E_section / T[:, None])[:, c] * s[c]
@@ -163,11 +164,12 @@ class BipedRobustTuning:
 
 def robust_tune_biped(dlin: DisturbanceLinearization, xi0, *, k0=DEFAULT_K0, k1=DEFAULT_K1, weights: dict | None = None,
                       skip_first_stride: bool = True, max_decoupling_condition: float = MAX_DECOUPLING_CONDITION, rho_max: float = 0.5, max_iter: int = 20, trust_radius: float = 0.05, ftol: float = 1e-3,
-                      time_limit: float | None = None, progress=None, verbose=False) -> BipedRobustTuning:
-    """Minimize the biped's H-infinity bound from d (scaled, weighted) to the section state, rho <= rho_max."""
+                      time_limit: float | None = None, progress=None, verbose=False, impact_correction: float = 0.0) -> BipedRobustTuning:
+    """Minimize the biped's H-infinity bound from d (scaled, weighted) to the section state, rho <= rho_max
+    (for the law with the post-impact correction when ``impact_correction`` > 0)."""
     t0 = time.perf_counter()
     w = channel_weights(weights)
-    sysm = BipedRobustSystem(dlin, k0, k1, w, skip_first_stride)
+    sysm = BipedRobustSystem(dlin, k0, k1, w, skip_first_stride, impact_correction=impact_correction)
     xi0 = np.asarray(xi0, dtype=float)
     before = sysm.per_channel(xi0)
     bound = max(float(max_decoupling_condition), 1.0)

@@ -9,6 +9,7 @@ the H-infinity, H2 and DC gains of each disturbance alone). See docs/robust.md.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -34,6 +35,13 @@ def run(args) -> int:
     from .robust import format_robust_record
     from .robust_biped import load_scenarios, robust_tune_biped
 
+    if not (math.isfinite(args.impact_correction) and 0.0 <= args.impact_correction <= 1.0):
+        print(f"error: --impact-correction must be in [0, 1], got {args.impact_correction}", file=sys.stderr)
+        return 2
+    if args.impact_correction > 0 and not args.no_proof:
+        print("error: --robust --impact-correction > 0 needs --no-proof (the proof walks build their controllers from xi "
+              "without it; check the walks with bench/robustness.py --robust OUT.yaml)", file=sys.stderr)
+        return 2
     try:
         scen = load_scenarios(args.scenarios) if args.scenarios else {}
     except (FileNotFoundError, ValueError) as exc:
@@ -60,7 +68,8 @@ def run(args) -> int:
     opts = {k: scen[k] for k in ("rho_max", "max_iter", "trust_radius", "ftol", "time_limit", "skip_first_stride",
                                  "max_decoupling_condition") if k in scen}
     opts.setdefault("max_iter", args.robust_iter)
-    tuning = robust_tune_biped(dlin, xi_start, k0=args.k0, k1=args.k1, weights=scen.get("weights"),
+    beta = args.impact_correction
+    tuning = robust_tune_biped(dlin, xi_start, k0=args.k0, k1=args.k1, weights=scen.get("weights"), impact_correction=beta,
                                progress=lambda r: print(format_robust_record(r), flush=True), **opts)
     res = tuning.result
     print(f"robust: {res.status}: {res.message}")
@@ -71,7 +80,7 @@ def run(args) -> int:
         print(f"  {name:28s} hinf {a['hinf']:.4f} -> {b['hinf']:.4f}   h2 {a['h2']:.4f} -> {b['h2']:.4f}   dc {a['dc']:.4f} -> {b['dc']:.4f}")
     report = {
         "n_states": 18, "jacobian_shape": [17, 17], "jacobian_full_shape": [18, 18], "n_params": 78, "n_free_params": 42,
-        "method": "robust_hinf", "k0": args.k0, "k1": args.k1, "gait": str(gait_path), "start": str(start),
+        "method": "robust_hinf", "k0": args.k0, "k1": args.k1, "impact_correction": beta, "gait": str(gait_path), "start": str(start),
         "scenarios": str(args.scenarios) if args.scenarios else None,
         "rho_initial": res.rho_initial, "rho_final": res.rho_final, "rho_max": res.rho_max,
         "status": res.status, "message": res.message, "iterations": res.iterations, "residual": res.residual,
@@ -88,7 +97,7 @@ def run(args) -> int:
         print("the robust tuner did not lower the bound: not writing gains", file=sys.stderr)
         _write(json_path, report)
         return 1
-    hum, pro = gains_from_xi(tuning.xi, k0=args.k0, k1=args.k1)
+    hum, pro = gains_from_xi(tuning.xi, k0=args.k0, k1=args.k1, impact_correction=beta)
     comment = (f"Robust (H-infinity) gains by bmi-tune --robust from {start.name} on {gait_path.name}:\n"
                f"bound {res.gamma_initial:.4f} -> {res.gamma_final:.4f}, rho(A) {res.rho_initial:.4f} -> {res.rho_final:.4f}")
     write_gains_yaml(out, hum, pro, comment)

@@ -150,3 +150,47 @@ def test_a_two_centimetre_step_down_falls_without_and_walks_with_the_correction(
     b = simulate(model, gait.x_star.copy(), corr, 8, options=opts, raise_on_fall=False)
     assert a.status == "fell" and "lift off" in a.reason
     assert b.status == "completed" and b.n_steps == 8
+
+
+@pytest.fixture(scope="module")
+def SD_beta(model, orbit_lin, tuned):
+    from biped_core.disturbances import linearize_disturbances, stride_disturbances
+
+    dlin = linearize_disturbances(model, orbit_lin)
+    return dlin, stride_disturbances(dlin, xi_of(*tuned), sensitivity=True, impact_correction=BETA)
+
+
+def test_disturbance_channels_with_the_correction_have_exact_xi_derivatives(tuned, SD_beta):
+    """dE/dxi against central differences of E in xi (the IMU bias column carries the correction's own
+    term, -B D^-1 L (k0 - c_0) S; the others change through the left step's map)."""
+    from biped_core.disturbances import stride_disturbances
+
+    dlin, SD = SD_beta
+    xi = xi_of(*tuned)
+    step, num, den = 1e-6, 0.0, 0.0
+    for k in (3, 33, 60, 71):  # both stances, both subsystems, an IMU weight
+        e = np.zeros(78)
+        e[k] = step
+        d = (stride_disturbances(dlin, xi + e, impact_correction=BETA).E - stride_disturbances(dlin, xi - e, impact_correction=BETA).E) / (2 * step)
+        num, den = max(num, float(np.abs(SD.dE[k] - d).max())), max(den, float(np.abs(d).max()))
+    assert num / den < 1e-5  # the bound of tests/biped_core/test_disturbances.py
+    plain = stride_disturbances(dlin, xi)
+    from biped_core.disturbances import CHANNEL_NAMES
+
+    c = CHANNEL_NAMES.index("imu_bias_left_thigh_yaw")
+    assert np.abs(plain.E[:, c] - SD.E[:, c]).max() > 0.1 * np.abs(plain.E[:, c]).max()  # the term is not negligible
+
+
+@pytest.mark.slow
+def test_disturbance_channels_with_the_correction_match_the_nonlinear_map(model, gait, tuned, SD_beta):
+    """Three channels of E (ground at the stride's end, an IMU bias, a prosthesis torque) against central
+    differences of the disturbed nonlinear map run with the corrected law (2 runs each)."""
+    from biped_core.disturbances import CHANNEL_NAMES, fd_disturbance_columns
+
+    _, SD = SD_beta
+    cols = [CHANNEL_NAMES.index(n) for n in ("ground_1", "imu_bias_left_thigh_yaw", "torque_left_knee")]
+    fd = fd_disturbance_columns(model, gait, xi_of(*tuned), cols, impact_correction=BETA, rtol=1e-12)
+    for j, c in enumerate(cols):
+        err = np.abs(SD.E[:, c] - fd[:, j]).max() / np.abs(fd[:, j]).max()
+        print(f"\n{CHANNEL_NAMES[c]}: {err:.2e}", end="")
+        assert err < 1e-5, CHANNEL_NAMES[c]
