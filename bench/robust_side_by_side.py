@@ -3,6 +3,10 @@ terrain seeds), e.g. the tuned and the robust gains run separately on the same c
 
     python bench/robust_side_by_side.py ros2_ws/out/tuned_c.json ros2_ws/out/robust_c.json [--markdown FILE]
 
+A file argument ``PATH::tuned=NAME,robust=NAME`` renames that file's gain sets in the table (the
+bench labels its two gain files ``tuned`` and ``robust`` whatever they hold, e.g. ``--tuned
+corrected.yaml``); the columns keep the order in which their names first appear.
+
 Each cell: steps walked of the run (``fell: reason`` when it fell); terrain conditions: seeds that walked
 all steps / seeds, and the steps of each seed. Stamped with the results files' commits and hosts.
 """
@@ -65,7 +69,13 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", help="also write the table here")
     args = ap.parse_args(argv)
     docs = []
-    for f in args.files:
+    for arg in args.files:
+        f, _, names = arg.partition("::")
+        try:
+            rename = dict(item.split("=", 1) for item in names.split(",")) if names else {}
+        except ValueError:
+            print(f"robust_side_by_side: {arg!r}: write the renames as PATH::tuned=NAME,robust=NAME", file=sys.stderr)
+            return 2
         try:
             with open(f) as fh:
                 docs.append(json.load(fh))
@@ -75,6 +85,8 @@ def main(argv=None) -> int:
         if "walks" not in docs[-1] or "meta" not in docs[-1]:
             print(f"robust_side_by_side: {f} is not a bench/robustness.py results file (no meta/walks)", file=sys.stderr)
             return 2
+        for w in docs[-1]["walks"]:
+            w["gains"] = rename.get(w["gains"], w["gains"])
     text = table(docs)
     print(text)
     if args.markdown:
