@@ -51,6 +51,13 @@ SOURCES = {
                          "--json ros2_ws/out/robustness_sweep.json && python bench/plot_robustness.py"),
     "handover": Source("docs/handover.json", "python bench/handover.py --json docs/handover.json"),
     "robust": Source("ros2_ws/config/robust_report.json", "bmi-tune --robust --json ros2_ws/config/robust_report.json"),
+    "corrected": Source("ros2_ws/config/corrected_report.json",
+                        "bmi-tune --impact-correction 0.5 --no-refine --no-proof --no-basin --out ros2_ws/config/corrected.yaml "
+                        "--json ros2_ws/config/corrected_report.json"),
+    "corrected_robust": Source("ros2_ws/config/corrected_robust_report.json",
+                               "bmi-tune --robust --impact-correction 0.5 --robust-start ros2_ws/config/corrected.xi.npy "
+                               "--scenarios ros2_ws/config/robust_scenarios.yaml --robust-iter 10 --no-proof "
+                               "--out ros2_ws/config/corrected_robust.yaml --json ros2_ws/config/corrected_robust_report.json"),
     "tuned_d3": Source("ros2_ws/config/tuned_d3.json",
                        "bmi-tune --output-degree 3 --no-refine --no-proof --no-basin --json ros2_ws/config/tuned_d3.json "
                        "--out ros2_ws/config/tuned_d3.yaml"),

@@ -96,13 +96,22 @@ class ChildProcess:
         )
         self.lines: list[str] = []
         self.stdout = ""
+        self._out: list[str] = []
+        # one reader per pipe (communicate() would read stderr too, racing this reader for its lines)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
+        self._out_reader = threading.Thread(target=self._read_stdout, daemon=True)
+        self._out_reader.start()
 
     def _read(self) -> None:
         assert self.proc.stderr is not None
         for line in self.proc.stderr:
             self.lines.append(line.rstrip("\n"))
+
+    def _read_stdout(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self._out.append(line)
 
     @property
     def stderr(self) -> str:
@@ -123,9 +132,10 @@ class ChildProcess:
     def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> int:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
-        out, _ = self.proc.communicate(timeout=timeout)
+        self.proc.wait(timeout)  # both pipes are drained by the readers, so the child cannot block on them
         self._reader.join(5)
-        self.stdout = out or ""
+        self._out_reader.join(5)
+        self.stdout = "".join(self._out)
         return self.proc.returncode
 
     def kill(self) -> None:
@@ -133,6 +143,7 @@ class ChildProcess:
             self.proc.kill()
         self.proc.wait(10)
         self._reader.join(5)
+        self._out_reader.join(5)
 
 
 @pytest.fixture()
