@@ -89,13 +89,14 @@ def walk(
     k1: float = DEFAULT_K1,
     stop_when_converged: bool = False,
     controller=None,
+    impact_correction: float = 0.0,
 ) -> Walk:
     """Walk ``n_steps`` from a perturbed x* with the decentralized controllers of ``xi``.
 
     With ``stop_when_converged`` the walk ends at the first stride whose deviation is below
     ``CONVERGED_RATIO`` of the initial one (used by the basin bisection).
     """
-    ctrl = controller or decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1)
+    ctrl = controller or decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1, impact_correction=impact_correction)
     x0 = perturbed_state(gait, component, amplitude_deg_s)
     d0 = float(np.abs(x0 - gait.x_star).max())
     dev = [d0]
@@ -124,25 +125,29 @@ def walk(
 _W = {}
 
 
-def _init(params, gait_path, xi, k0, k1):
+def _init(params, gait_path, xi, k0, k1, impact_correction=0.0):
     _W["model"] = build_model(params)
     _W["gait"] = Gait.load(gait_path)
-    _W["args"] = (xi, k0, k1)
+    _W["args"] = (xi, k0, k1, impact_correction)
 
 
 def _run(job):
     comp, amp, n_steps, early = job
-    xi, k0, k1 = _W["args"]
-    return walk(_W["model"], _W["gait"], xi, comp, amp, n_steps=n_steps, k0=k0, k1=k1, stop_when_converged=early)
+    xi, k0, k1, beta = _W["args"]
+    return walk(_W["model"], _W["gait"], xi, comp, amp, n_steps=n_steps, k0=k0, k1=k1, stop_when_converged=early,
+                impact_correction=beta)
 
 
 class WalkPool:
-    """Runs walks of one (gait, xi) on a process pool (each worker builds its own model)."""
+    """Runs walks of one (gait, xi) on a process pool (each worker builds its own model); the law with
+    the post-impact correction when ``impact_correction`` > 0."""
 
-    def __init__(self, model: BipedModel, gait_path, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, workers: int = 2):
+    def __init__(self, model: BipedModel, gait_path, xi, *, k0=DEFAULT_K0, k1=DEFAULT_K1, workers: int = 2,
+                 impact_correction: float = 0.0):
         self.pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("fork"), initializer=_init,
-            initargs=(model.params, str(gait_path) if gait_path is not None else None, np.asarray(xi), k0, k1),
+            initargs=(model.params, str(gait_path) if gait_path is not None else None, np.asarray(xi), k0, k1,
+                      float(impact_correction)),
         )
 
     def map(self, jobs):

@@ -163,7 +163,8 @@ def result_key(r: dict) -> str:
 _W: dict = {}
 
 
-def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: float, k1: float) -> None:
+def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: float, k1: float,
+                impact_correction: float = 0.0) -> None:
     """Once per worker process: the model, the gait and a controller per gain set (``xis``: label -> list of xi)."""
     from biped_core.closed_loop import decentralized_controller
     from biped_core.gait import Gait
@@ -173,7 +174,8 @@ def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: 
     _W["model"] = model = build_model(subject_or_default(subject_path))
     _W["gait"] = gait = Gait.load(gait_path)
     _W["xi"] = {label: np.asarray(x, dtype=float) for label, x in xis.items()}
-    _W["controllers"] = {label: decentralized_controller(model, gait, xi=x, k0=k0, k1=k1) for label, x in _W["xi"].items()}
+    _W["controllers"] = {label: decentralized_controller(model, gait, xi=x, k0=k0, k1=k1, impact_correction=impact_correction)
+                         for label, x in _W["xi"].items()}
     _W["k"] = (k0, k1)
 
 
@@ -192,8 +194,9 @@ def run_walk(job: tuple) -> dict:
 # --- the campaign ---------------------------------------------------------------------------------------------
 
 
-def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, k1: float) -> dict:
-    """What makes a walk the same walk (a resumed file must match): steps, gait and subject, gains, k0, k1."""
+def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, k1: float, impact_correction: float = 0.0) -> dict:
+    """What makes a walk the same walk (a resumed file must match): steps, gait and subject, gains, k0, k1
+    (and the impact correction when it is on: files of the paper's law keep their settings)."""
     from biped_core.gait import default_gait_path
 
     gait = Path(gait_path) if gait_path is not None else default_gait_path()
@@ -204,6 +207,7 @@ def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, 
         "gains_sha256": {label: hashlib.sha256(np.asarray(x, dtype=np.float64).tobytes()).hexdigest() for label, x in sorted(xis.items())},
         "k0": float(k0),
         "k1": float(k1),
+        **({"impact_correction": float(impact_correction)} if impact_correction else {}),
     }
 
 
@@ -218,6 +222,7 @@ def run_basins(
     subject_path=None,
     k0: float = DEFAULT_K0,
     k1: float = DEFAULT_K1,
+    impact_correction: float = 0.0,
     executor: str = "process",
     workers: int = 2,
     scheduler: str | None = None,
@@ -242,6 +247,8 @@ def run_basins(
         Gait .npz and subject YAML (None: the shipped ones).
     k0, k1 : float
         Output gains, 1/s^2 and 1/s.
+    impact_correction : float
+        ``LocalGains.impact_correction`` of the walks' controllers (0: the paper's law).
     executor, workers, scheduler :
         :class:`biped_core.campaign.JobRunner`.
     progress : callable or None
@@ -286,6 +293,8 @@ def run_basins(
 
     initargs = (None if subject_path is None else str(subject_path), None if gait_path is None else str(gait_path),
                 {label: [float(v) for v in np.asarray(x, dtype=float)] for label, x in xis.items()}, float(k0), float(k1))
+    if impact_correction:
+        initargs = (*initargs, float(impact_correction))
     if job is None:
         job, initializer = run_walk, init_worker
     runner = JobRunner(job, executor=executor, workers=workers, scheduler=scheduler, initializer=initializer,

@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     p.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain of both controllers, 1/s ({DEFAULT_K1:g})")
     p.add_argument("--impact-correction", type=float, default=0.0, metavar="BETA",
                    help="tune for the law with the post-impact output correction over BETA of each step (0..1; 0: the "
-                   "paper's law); written into the gains (impact_correction); needs --no-proof --no-basin for now")
+                   "paper's law); written into the gains (impact_correction), and the proof walks and basins use it")
     p.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     p.add_argument("--no-refine", action="store_true", help="skip the transient refinement (extension)")
     p.add_argument("--refine-time", type=float, default=400.0, help="time budget of the refinement, s")
@@ -107,10 +107,9 @@ def main(argv=None) -> int:
     if not (math.isfinite(beta) and 0.0 <= beta <= 1.0):
         print(f"error: --impact-correction must be in [0, 1], got {beta}", file=sys.stderr)
         return 2
-    if beta > 0 and (args.output_degree > 0 or not args.no_proof or not args.no_basin):
-        print("error: --impact-correction > 0 needs --output-degree 0, --no-proof and --no-basin (the proof walks and the "
-              "basin bisections build their controllers from xi without it; check the walks with bench/robustness.py "
-              "--tuned OUT.yaml)", file=sys.stderr)
+    if beta > 0 and args.output_degree > 0:
+        print("error: --impact-correction > 0 needs --output-degree 0 (its linearization is for constant output matrices)",
+              file=sys.stderr)
         return 2
     try:
         gait = Gait.load(args.gait)
@@ -236,7 +235,8 @@ def _proof(model, gait_path, xi0, xi, args) -> dict:
 
     out = {}
     for label, x in (("tuned", xi), ("initial", xi0)):
-        with WalkPool(model, gait_path, x, k0=args.k0, k1=args.k1, workers=args.workers) as pool:
+        with WalkPool(model, gait_path, x, k0=args.k0, k1=args.k1, workers=args.workers,
+                      impact_correction=getattr(args, "impact_correction", 0.0)) as pool:
             t = time.perf_counter()
             singles, all9 = paper_test(pool)
             for w in singles + [all9]:
@@ -265,12 +265,14 @@ def _basins(gait_path, xi0, xi, args) -> dict:
     specs = [BasinSpec(label, reading, hi=DEFAULT_HI if label == "tuned" else DEFAULT_HI_INITIAL)
              for label in xis for reading in ("single", "all")]
     path = args.basin_json or DEFAULT_JSON
-    settings = settings_of(xis, n_steps=50, gait_path=gait_path, subject_path=args.subject, k0=args.k0, k1=args.k1)
+    beta = getattr(args, "impact_correction", 0.0)
+    settings = settings_of(xis, n_steps=50, gait_path=gait_path, subject_path=args.subject, k0=args.k0, k1=args.k1,
+                           impact_correction=beta)
     try:
         results = ResultsFile(path, TOOL, settings, result_key, resume=args.resume)
         print(f"basins: 4 bisections, every walk to {path} ({len(results.results)} already there)", flush=True)
         b = run_basins(specs, xis, results, n_steps=50, gait_path=gait_path, subject_path=args.subject, k0=args.k0, k1=args.k1,
-                       executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                       impact_correction=beta, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
                        progress=lambda line: print(line, flush=True))
     except CampaignError as exc:
         print(f"basins: {exc}", file=sys.stderr)

@@ -38,10 +38,6 @@ def run(args) -> int:
     if not (math.isfinite(args.impact_correction) and 0.0 <= args.impact_correction <= 1.0):
         print(f"error: --impact-correction must be in [0, 1], got {args.impact_correction}", file=sys.stderr)
         return 2
-    if args.impact_correction > 0 and not args.no_proof:
-        print("error: --robust --impact-correction > 0 needs --no-proof (the proof walks build their controllers from xi "
-              "without it; check the walks with bench/robustness.py --robust OUT.yaml)", file=sys.stderr)
-        return 2
     try:
         scen = load_scenarios(args.scenarios) if args.scenarios else {}
     except (FileNotFoundError, ValueError) as exc:

@@ -194,3 +194,22 @@ def test_disturbance_channels_with_the_correction_match_the_nonlinear_map(model,
         err = np.abs(SD.E[:, c] - fd[:, j]).max() / np.abs(fd[:, j]).max()
         print(f"\n{CHANNEL_NAMES[c]}: {err:.2e}", end="")
         assert err < 1e-5, CHANNEL_NAMES[c]
+
+
+def test_the_proof_walks_and_the_basins_run_the_corrected_law(model, gait, decoupling, tuned):
+    """``verification.walk(impact_correction=)`` (bmi-tune's proof and the basin bisections) walks the
+    corrected law: the same deviations as a simulation with the corrected controllers, not the paper's;
+    the basin settings record beta only when it is on (files of the paper's law keep their settings)."""
+    from biped_core.verification import walk
+    from bmi_tuner.basin import settings_of
+
+    xi = xi_of(*tuned)
+    corr = decentralized_controller(model, gait, _with_beta(tuned[0], BETA), _with_beta(tuned[1], BETA), decoupling=decoupling)
+    a = walk(model, gait, xi, 1, -2.0, n_steps=2, impact_correction=BETA)
+    b = walk(model, gait, xi, 1, -2.0, n_steps=2, controller=corr)
+    c = walk(model, gait, xi, 1, -2.0, n_steps=2)
+    assert a.deviation == b.deviation and a.deviation != c.deviation
+    base = settings_of({"tuned": xi}, n_steps=50, gait_path=None, subject_path=None, k0=900.0, k1=60.0)
+    assert "impact_correction" not in base
+    assert settings_of({"tuned": xi}, n_steps=50, gait_path=None, subject_path=None, k0=900.0, k1=60.0,
+                       impact_correction=BETA)["impact_correction"] == BETA
