@@ -108,13 +108,20 @@ def test_commands_name_no_frame_and_each_status_names_a_recorded_command(recorde
 
 
 def test_initial_gains_are_in_the_bag(recorded_run):
+    """Each controller's parameters are in the bag before the first impact (gains change only at impacts, so
+    that is the set the run started with). The recorder's snapshot of a node may land a few ticks after
+    tick 0 on a loaded machine (it asks the node's parameter services once it sees it), so the values are
+    read at the later of tick 0 and the node's first record."""
     from biped_core.gains import initial_gains
 
     bag = open_bag(recorded_run["bag"])
     first_tick = next(t for _topic, t, _m in bag.messages(["/clock"]))
-    at_start = parameters_at(bag, first_tick)
+    first_impact_ns = round(recorded_run["summary"].impacts[0]["t_impact"] * 1e9)
+    history = parameter_history(bag)
     for node, gains in (("/human_controller", initial_gains()[0]), ("/prosthesis_controller", initial_gains()[1])):
-        values = at_start[node]
+        first = min(c.log_time_ns for c in history if c.node == node)
+        assert first < first_impact_ns, (node, first, first_impact_ns)
+        values = parameters_at(bag, max(first_tick, first))[node]
         for name, v in gains.to_parameters().items():
             assert values[name] == v, (node, name)
         assert values["safe_damping"] == 5.0 and values["input_timeout"] == 0.5
