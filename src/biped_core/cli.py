@@ -40,6 +40,13 @@ def gait_main(argv=None) -> int:
     d.add_argument("--no-cost", action="store_true", help="skip the CMT minimization (feasible point only)")
     d.add_argument("--guess", type=Path, default=None,
                    help="gait .npz whose design starts the search (default for an asymmetric subject: the shipped gait)")
+    # robustness margins of the design (biped_core.gait_design.DesignSpec; defaults: the shipped gait's)
+    from .gait_design import DesignSpec
+
+    margins = d.add_argument_group("design margins (DesignSpec; the defaults are the shipped gait's)")
+    for field, unit in DESIGN_MARGINS:
+        margins.add_argument("--" + field.replace("_", "-"), type=float, default=None, dest=field,
+                             help=f"DesignSpec.{field}, {unit} (default {getattr(DesignSpec(), field):g})")
     c = sub.add_parser("check", help="re-simulate the shipped (or given) gait through the full model")
     c.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
     add_json_argument(c)
@@ -102,6 +109,12 @@ def gait_main(argv=None) -> int:
     return 2
 
 
+#: The ``biped-gait design`` options that set a margin of :class:`~biped_core.gait_design.DesignSpec`: (field, unit).
+DESIGN_MARGINS = (("min_liftoff_speed", "m/s"), ("lift_slope", "m per unit of the step's normalized time"),
+                  ("min_normal_force", "N"), ("max_friction", "tangential / normal force"),
+                  ("min_touchdown_speed", "m/s"), ("clearance", "m"), ("torque_limit", "N m"))
+
+
 def _gait_design(model, args) -> int:
     from .gait import Gait, default_gait_path
     from .gait_design import DesignSpec, design_gait, design_two_step_gait
@@ -110,7 +123,11 @@ def _gait_design(model, args) -> int:
         return _fail(f"--speed {args.speed} m/s is outside the designable range [0.2, 1.5]")
     if args.subject is not None and args.out is None:
         return _fail("--subject needs --out GAIT.npz (the shipped gait file is today's subject's)")
-    spec = DesignSpec(speed=args.speed)
+    overrides = {f: getattr(args, f) for f, _ in DESIGN_MARGINS if getattr(args, f, None) is not None}
+    bad = [f"--{f.replace('_', '-')} {v}" for f, v in overrides.items() if not (np.isfinite(v) and v >= 0)]
+    if bad:
+        return _fail(f"{', '.join(bad)}: a design margin must be a finite number >= 0")
+    spec = DesignSpec(speed=args.speed, **overrides)
     guess = None
     if args.guess is not None and args.guess.suffix == ".npy":  # a two-step design vector saved by an earlier run
         from .gait_design import TwoStepDesign

@@ -110,3 +110,15 @@ def test_designer_reduces_the_residual_from_a_perturbed_guess(model, gait):
     assert r0 > 1e-4
     assert res.residual < 1e-3 * r0
     assert res.history[0] == pytest.approx(r0)
+
+
+def test_design_margins_are_options_of_biped_gait_design(capsys):
+    """``biped-gait design --min-liftoff-speed ...`` sets the DesignSpec margins (robustness redesigns); a bad
+    value is refused before any optimization, naming the option."""
+    from biped_core.cli import DESIGN_MARGINS, gait_main
+    from biped_core.gait_design import DesignSpec
+
+    assert {f for f, _ in DESIGN_MARGINS} <= set(DesignSpec.__dataclass_fields__)
+    assert gait_main(["design", "--min-liftoff-speed", "nan", "--lift-slope", "-1", "--out", "/nonexistent/x.npz"]) == 2
+    err = capsys.readouterr().err
+    assert "--min-liftoff-speed nan" in err and "--lift-slope -1.0" in err and "design margin" in err
