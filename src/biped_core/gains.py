@@ -48,6 +48,9 @@ K1_BOUNDS = (0.1, 2e3)  # 1/s
 #: Bounds of ``impact_correction`` (fraction of a stance phase's theta range, see
 #: :class:`LocalGains`): 0 is the paper's law; 1 blends the post-impact error out over the whole step.
 IMPACT_CORRECTION_BOUNDS = (0.0, 1.0)
+#: Shortest correction window when it is on: below 1 % of a step the blend's curvature, ~e_0 / d^2,
+#: is a torque spike again (and d = 0 would divide by zero); 0 < beta < this is refused.
+MIN_IMPACT_CORRECTION = 0.01
 
 
 def n_xi(degree: int = 0) -> int:
@@ -207,7 +210,7 @@ class LocalGains:
         Bezier degree D of the output matrices in the normalized phase, 0..:data:`MAX_OUTPUT_DEGREE`.
         Default 0 (constant matrices, the paper's controller).
     impact_correction : float
-        Dimensionless, in :data:`IMPACT_CORRECTION_BOUNDS`. Post-impact output correction (an extension
+        Dimensionless: 0, or in [:data:`MIN_IMPACT_CORRECTION`, 1]. Post-impact output correction (an extension
         beyond the paper, :class:`biped_core.controllers.OutputZeroingController`): the output error
         measured at the start of a step is blended out over this fraction of the step's theta range
         instead of being fed back at once. Default 0 (the paper's law). It changes the Poincaré map, so
@@ -240,6 +243,9 @@ class LocalGains:
             if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and lo <= v <= hi):
                 raise ParameterError(f"{name} = {v!r} must be a finite number in [{lo:g}, {hi:g}]")
             object.__setattr__(self, name, float(v))
+        if 0.0 < self.impact_correction < MIN_IMPACT_CORRECTION:
+            raise ParameterError(f"impact_correction = {self.impact_correction!r} is too short a window: use 0 (off) "
+                                 f"or a value in [{MIN_IMPACT_CORRECTION:g}, 1]")
 
     def for_stance(self, stance: Stance) -> StanceGains:
         return self.right_stance if Stance(stance) is Stance.RIGHT else self.left_stance

@@ -35,7 +35,7 @@ import numpy as np
 
 from biped_core.controllers import LocalController
 from biped_core.errors import ParameterError
-from biped_core.gains import H_ENTRY_BOUND, IMPACT_CORRECTION_BOUNDS, K0_BOUNDS, K1_BOUNDS, MAX_OUTPUT_DEGREE, LocalGains
+from biped_core.gains import H_ENTRY_BOUND, IMPACT_CORRECTION_BOUNDS, MIN_IMPACT_CORRECTION, K0_BOUNDS, K1_BOUNDS, MAX_OUTPUT_DEGREE, LocalGains
 from biped_core.layout import IMU_ANGLE_NAMES, N_PSI, Subsystem
 from biped_core.measurements import PhaseMeasurement
 
@@ -79,7 +79,7 @@ def parameter_descriptors(subsystem: Subsystem) -> dict:
         type=ParameterType.PARAMETER_DOUBLE,
         description=("post-impact output correction: the output error at the start of a step is blended out over this "
                      "fraction of the step's theta range (0: the paper's law, the error fed back at once); applied at the next impact"),
-        additional_constraints=f"finite, in [{lo:g}, {hi:g}]",
+        additional_constraints=f"finite, in [{lo:g}, {hi:g}]; 0 (off) or at least {MIN_IMPACT_CORRECTION:g}",
         floating_point_range=[FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)],
     )
     for stance in ("right_stance", "left_stance"):

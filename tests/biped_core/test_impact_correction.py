@@ -54,9 +54,10 @@ def test_the_gain_parameter_is_validated_and_round_trips(tuned):
     q = _with_beta(p, 0.4)
     assert q.to_parameters()["impact_correction"] == 0.4
     assert LocalGains.from_parameters("prosthesis", q.to_parameters()).impact_correction == 0.4
-    for bad in (-0.1, 1.5, float("nan")):
+    for bad in (-0.1, 1.5, float("nan"), 1e-300, 0.005):  # out of range, or a window too short to blend
         with pytest.raises(ParameterError, match="impact_correction"):
             _with_beta(p, bad)
+    assert _with_beta(p, 0.01).impact_correction == 0.01
 
 
 def _off_orbit_measurement(model, ws, gait, stance=Stance.RIGHT, idx=5, scale=0.03):
