@@ -306,9 +306,6 @@ def compare(
             raise
         recorded, t_params = {}, first_log
     params = node_parameters(recorded, node)
-    # the replay feeds the recorded ticks as fast as it can: a pause of the feeder (a loaded machine) is no
-    # input failure, so the replayed node never goes stale on wall time (unless --params asks for it)
-    params["input_timeout"] = 0.0
     params.update(overrides)
     changes = [] if params_file else recorded_changes(bag, node, t_params)
     result = CompareResult(node, sub.input_names, parameters=dict(params))
