@@ -49,7 +49,8 @@ def test_both_solvers_failing_is_solver_failed(small, monkeypatch):
 
 
 def test_time_limit(small):
-    res = tune(small.jacobian, small.sensitivity, small.xi0, time_limit=1e-3)
+    # a target it cannot reach in one iteration: a fast machine converged on the default one within 1 ms
+    res = tune(small.jacobian, small.sensitivity, small.xi0, time_limit=1e-3, target=1e-9)
     assert res.status == "time_limit" and "time limit" in res.message
     assert res.spectral_radius == pytest.approx(spectral_radius(small.jacobian(res.xi)))
 
