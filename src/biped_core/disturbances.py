@@ -67,7 +67,7 @@ from .gait_design import solve_step
 from .impact import guard_gradient
 from .layout import ACTUATED_NAMES, IMU_ANGLE_NAMES, NQ, NU, NX, N_PSI, PROSTHESIS, Stance, mirror_u, mirror_x
 from .model import BipedModel
-from .poincare import SUBSYSTEMS, XI_INDEX, OrbitLinearization, _closed_loop, _gain_dicts, jacobian, section_basis, split_xi
+from .poincare import SUBSYSTEMS, XI_INDEX, OrbitLinearization, _closed_loop, _gain_dicts, correction_weights, jacobian, section_basis, split_xi
 
 _NB = 3  # pelvis translation coordinates in the Pinocchio vectors
 
@@ -263,12 +263,7 @@ def _phase_response(dlin: DisturbanceLinearization, stance: Stance, L: dict, k0:
     # the bias's weight in the fed-back error: k0 without the correction, k0 - c_0(t) with it
     w_bias = np.full(G, k0p)
     if impact_correction > 0:
-        from .controllers import correction_basis
-
-        th0, th1 = ph.theta_range
-        d = impact_correction * (th1 - th0)
-        b = np.array([correction_basis(v) for v in (ph.theta - ph.theta[0]) / d])
-        w_bias = w_bias - (k0p * b[:, 0] + k1[pro] * ph.dtheta * b[:, 2] / d + ph.dtheta**2 * b[:, 4] / d**2)
+        w_bias = w_bias - correction_weights(ph, k0p, k1[pro], impact_correction)[0]
     F = np.zeros((G, NX, N_CHANNELS))
     F[:, :, _I_TORQUE] = ph.B_f
     F[:, :, _I_IMU] = -w_bias[:, None, None] * np.einsum("gia,ab->gib", BD_p, L_p @ S_psi)

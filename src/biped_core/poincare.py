@@ -314,6 +314,25 @@ def _integrate(ph: PhaseLinearization, A: np.ndarray, n_par: int, forcing, drive
     return Phi, S
 
 
+def correction_weights(ph: PhaseLinearization, k0: float, k1: float, beta: float):
+    """(c_0, c_1), (G,) each: the weights of e_0 and v_0 in k0 h + k1 h' dtheta + h'' dtheta^2 along the
+    orbit of one phase (the impact correction's feedback term, :func:`_impact_drive`):
+
+        c_0 = k0 b_0 + k1 dtheta b_0' / d + dtheta^2 b_0'' / d^2,   c_1 = k0 d b_1 + k1 dtheta b_1' + dtheta^2 b_1'' / d
+
+    with b at s = (theta(t) - theta(0)) / d, d = beta (theta_end - theta_start).
+    """
+    from .controllers import correction_basis
+
+    th0, th1 = ph.theta_range
+    d = beta * (th1 - th0)
+    b = np.array([correction_basis(v) for v in (ph.theta - ph.theta[0]) / d])  # (G, 6)
+    dth = ph.dtheta
+    c0 = k0 * b[:, 0] + k1 * dth * b[:, 2] / d + dth**2 * b[:, 4] / d**2
+    c1 = k0 * d * b[:, 1] + k1 * dth * b[:, 3] + dth**2 * b[:, 5] / d
+    return c0, c1
+
+
 def _impact_drive(ph: PhaseLinearization, L: dict, k0: dict, k1: dict, beta: float, with_sens: bool):
     """The impact correction's term of the variational equation (degree-0 outputs).
 
@@ -329,19 +348,12 @@ def _impact_drive(ph: PhaseLinearization, L: dict, k0: dict, k1: dict, beta: flo
     (BD, R_N) with dF/dL_ab = BD[:, :, a] R_N[:, b, :] (the derivative of D^-1 L with D = L Gamma:
     D^-1 E_ab (N - Gamma D^-1 L N)).
     """
-    from .controllers import correction_basis
-
-    th0, th1 = ph.theta_range
-    d = beta * (th1 - th0)
-    s = (ph.theta - ph.theta[0]) / d
-    b = np.array([correction_basis(v) for v in s])  # (G, 6)
     dth = ph.dtheta
     F = np.zeros((ph.t.size, NX, NX))
     factors = {}
     for sub in SUBSYSTEMS:
         name = sub.name
-        c0 = k0[name] * b[:, 0] + k1[name] * dth * b[:, 2] / d + dth**2 * b[:, 4] / d**2
-        c1 = k0[name] * d * b[:, 1] + k1[name] * dth * b[:, 3] + dth**2 * b[:, 5] / d
+        c0, c1 = correction_weights(ph, k0[name], k1[name], beta)
         N = c0[:, None, None] * ph.C_e[name][0][None] + c1[:, None, None] * (ph.C_de[name][0] / dth[0])[None]
         Li, G = L[name], ph.gamma[name]
         Dinv = np.linalg.inv(np.einsum("an,gnc->gac", Li, G))
