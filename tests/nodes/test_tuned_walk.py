@@ -93,23 +93,36 @@ def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tm
     from biped_ros.graph import subscriptions_of_node
     from biped_ros.topics import TUNER_NODE
 
+    from biped_ros.topics import GRAPH_PUBLISHED, message_class
+
+    allowed = TUNER_SUBSCRIPTIONS[TUNER_NODE]
     probe = rclpy.create_node("tuner_probe", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(probe)
-    seen = []
+    seen, gate = [], []
 
     def watch(_proc):
-        executor.spin_once(timeout_sec=0.0)
+        # The simulator holds tick 0 until the node "gate" hears every topic (--wait-for gate), and the
+        # gate opens only once the probe has seen the tuner's subscription: on a loaded machine the probe's
+        # discovery can take longer than step 1, and the tuner drops its subscription when step 2 begins.
+        for _ in range(50):  # drain what the gate's readers hold (they must ack the run's tail)
+            executor.spin_once(timeout_sec=0.0)
         subs = subscriptions_of_node(probe, TUNER_NODE)
         if not seen or subs != seen[-1]:
             seen.append(subs)
+        if not gate and set(allowed) <= subs:
+            gate.append(rclpy.create_node("gate", context=ros_context))
+            for t in GRAPH_PUBLISHED:
+                gate[0].create_subscription(message_class(t.msg_type), t.name, lambda _m: None, 10)
+            executor.add_node(gate[0])
 
     try:
-        proc, s = biped_run(ros_env, tmp_path, "--gains", "initial", "--tune-after", "2", "--perturb-deg-s", "0", during=watch)
+        proc, s = biped_run(ros_env, tmp_path, "--gains", "initial", "--tune-after", "2", "--perturb-deg-s", "0",
+                            "--wait-for", "gate", during=watch)
     finally:
-        probe.destroy_node()
+        for node in (probe, *gate):
+            node.destroy_node()
     assert s.status == "completed" and s.steps_walked == STEPS
-    allowed = TUNER_SUBSCRIPTIONS[TUNER_NODE]
     assert set(allowed) in seen, f"never saw the tuner's subscription: {seen}"
     assert all(subs <= allowed for subs in seen), seen
     assert "initial perturbation: none" in proc.out
