@@ -29,8 +29,9 @@ TOL = 1e-9
 
 
 def _walk_with_a_rogue(tmp_path, mode: str, extra=()):
-    """Start the rogue, then the graph (the simulator waits until the rogue hears /gait/phase), with a
-    probe on /diagnostics; return the summary, the prosthesis stats and the diagnostic statuses."""
+    """Start the rogue, then the graph (the simulator waits until the rogue and the probe hear /gait/phase:
+    the probe's endpoints then are in the simulator's graph, so its /diagnostics reader is matched
+    before the first ERROR, which a reader matched later never gets), with a probe on /diagnostics; return the summary, the prosthesis stats and the diagnostic statuses."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -40,7 +41,7 @@ def _walk_with_a_rogue(tmp_path, mode: str, extra=()):
     from biped_ros.launcher import ProcessGroup
     from biped_ros.run_walking import NODE_MODULES
     from biped_ros.summary import RunSummary
-    from biped_ros.topics import DIAGNOSTICS, HUMAN_NODE, PROSTHESIS_NODE, SIM_NODE, message_class
+    from biped_ros.topics import DIAGNOSTICS, GAIT_PHASE, HUMAN_NODE, PROSTHESIS_NODE, SIM_NODE, message_class
 
     dom = fresh_domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
@@ -53,6 +54,7 @@ def _walk_with_a_rogue(tmp_path, mode: str, extra=()):
         lambda m: statuses.extend((s.name, level_name(s.level), s.message, status_values(s)) for s in m.status),
         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE),
     )  # fmt: skip
+    probe.create_subscription(message_class(GAIT_PHASE.msg_type), GAIT_PHASE.name, lambda _m: None, 10)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(probe)
     group = ProcessGroup(env, grace=3.0)
@@ -68,7 +70,8 @@ def _walk_with_a_rogue(tmp_path, mode: str, extra=()):
             SIM_NODE,
             [sys.executable, "-m", NODE_MODULES[SIM_NODE], "--ros-args", "-p", f"mode:={mode}", "-p", f"steps:={STEPS}",
              "-p", f"perturb_deg_s:=[{PERTURB_DEG_S}]", "-p", f"summary_file:={summary_file}", "-p", "startup_timeout:=90.0",
-             "-p", f"wait_for_subscribers:=['{COMMANDER}:/gait/phase', '{IMU_NODE}:/gait/phase']", *extra],
+             "-p", f"wait_for_subscribers:=['{COMMANDER}:/gait/phase', '{IMU_NODE}:/gait/phase', 'intrusion_probe:{GAIT_PHASE.name}']",
+             *extra],
             log_path=str(tmp_path / "sim.log"),
         )  # fmt: skip
         deadline = time.monotonic() + 240
