@@ -12,7 +12,8 @@
    ``biped-set-gains``) are set again at the same point of the sensor stream, so the node stages them
    and applies them at the same impact as it did. ``--params FILE`` replaces some or all of the start
    values instead (e.g. a candidate gain set; checked like ``biped-run --gains``), and no recorded
-   change is replayed.
+   change is replayed. The node's ``input_timeout`` is raised to 0.6 x ``--tick-timeout``
+   (:func:`replay_input_timeout`): the player's pauses are not silent sensors.
 2. Only the node's own sensor topics (``layout.ALLOWED_SUBSCRIPTIONS``) are played, as the recorded
    bytes, in recorded order and in lockstep with the node's answers: when tick k's messages are all
    out (or the next tick begins), the player waits for the node's command stamped k -- if the run
@@ -53,6 +54,30 @@ DEFAULT_TICK_TIMEOUT = 5.0
 STARTUP_TIMEOUT = 60.0
 #: Parameters of the run that are not handed to the replayed node.
 NOT_REPLAYED = ("stats_file", "use_sim_time", "start_type_description_service")
+
+
+#: The replayed node's stale threshold is at least this fraction of the tick timeout (see
+#: :func:`replay_input_timeout`).
+STALE_FRACTION_OF_TICK_TIMEOUT = 0.6
+
+
+def replay_input_timeout(recorded: float | None, tick_timeout: float) -> float:
+    """The ``input_timeout`` (s) the replayed node gets: the recorded one, raised to
+    ``STALE_FRACTION_OF_TICK_TIMEOUT * tick_timeout``.
+
+    Staleness is wall time. In the run a topic went stale when its sensor was silent; in the replay every
+    topic is silent while the player waits for an answer or is paused by a loaded machine, and a topic
+    counted stale there turns the next tick, whose messages are still on their way, into a faulted one
+    (a safe command the run did not give). Raised, a pause must be that long to count, and a topic that
+    died in the run still goes stale in the replay before the player gives up on the tick. 0 (never
+    stale) stays 0.
+    """
+    from biped_ros.controller_node import DEFAULT_INPUT_TIMEOUT
+
+    recorded = DEFAULT_INPUT_TIMEOUT if recorded is None else float(recorded)
+    if recorded == 0.0:
+        return 0.0
+    return max(recorded, STALE_FRACTION_OF_TICK_TIMEOUT * float(tick_timeout))
 
 
 class CompareError(RuntimeError):
@@ -306,6 +331,7 @@ def compare(
             raise
         recorded, t_params = {}, first_log
     params = node_parameters(recorded, node)
+    params["input_timeout"] = replay_input_timeout(params.get("input_timeout"), tick_timeout)
     params.update(overrides)
     changes = [] if params_file else recorded_changes(bag, node, t_params)
     result = CompareResult(node, sub.input_names, parameters=dict(params))

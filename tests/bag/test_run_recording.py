@@ -223,6 +223,20 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
     assert ticks > 150 and max(diffs) <= 1e-9
 
 
+def test_replayed_node_counts_a_topic_stale_only_after_a_long_pause_yet_before_the_tick_times_out():
+    """The replay's stale threshold: a feeder pause shorter than it is no sensor failure (under load a
+    0.5 s pause faulted a tick once), and a topic dead in the run still goes stale before the player
+    stops waiting for the tick's answer (so the run's faulted ticks replay); 0 (never stale) stays 0."""
+    from biped_bag.replay_compare import DEFAULT_TICK_TIMEOUT, replay_input_timeout
+    from biped_core.controller_shell import FAULT_GRACE
+
+    t = replay_input_timeout(0.5, DEFAULT_TICK_TIMEOUT)
+    assert 2.0 <= t and t + FAULT_GRACE < DEFAULT_TICK_TIMEOUT
+    assert replay_input_timeout(None, DEFAULT_TICK_TIMEOUT) == t  # the node's default when none was recorded
+    assert replay_input_timeout(10.0, 30.0) == 18.0 and replay_input_timeout(20.0, 30.0) == 20.0
+    assert replay_input_timeout(0.0, DEFAULT_TICK_TIMEOUT) == 0.0
+
+
 def test_recorded_run_reads_in_rosbags_and_mcap_ros2(recorded_run, tmp_path):
     """Every message of a ``biped-run`` bag (the recorder's parameter snapshot included) deserializes with
     rosbags and mcap_ros2, and the file carries rosbag2's metadata record; the same after the file was cut
