@@ -3,7 +3,7 @@
 ::
 
     biped-run [--steps 50] [--gains tuned|initial|FILE] [--gait FILE]
-              [--perturb-deg-s -2] [--perturb-component torso_roll|NAME|all] [--tune-after N [--tune-live]]
+              [--perturb-deg-s -2] [--perturb-component torso_roll|NAME|all] [--tune-after N [--tune-gains tuned|robust|FILE | --tune-live]]
               [--mode lockstep|realtime [--real-time-factor 1] [--best-effort]] [--bag DIR | --no-bag] [--period 0.001] [--wait-for NODE ...]
               [--log-dir DIR] [--summary FILE] [--startup-timeout S] [--lockstep-timeout S]
               [--netns NODE=NAMESPACE]
@@ -31,8 +31,8 @@ Gains and the tuner
 ``--gains tuned`` (the default) starts both controllers with ``ros2_ws/config/tuned.yaml`` (written by
 ``bmi-tune``: the paper's BMI plus the transient refinement), ``initial`` with xi0
 (:func:`biped_core.gains.initial_gains`), ``FILE`` with a parameter YAML. ``--tune-after N`` also starts
-the tuner node (:mod:`bmi_tuner_node.node`): it loads the tuned gains (``--tune-live``: runs the BMI at
-start-up instead; minutes, and the simulator waits for it), watches the stance on ``/gait/phase``
+the tuner node (:mod:`bmi_tuner_node.node`): it loads the tuned gains (``--tune-gains robust|FILE``:
+another set; ``--tune-live``: runs the BMI at start-up instead; minutes, and the simulator waits for it), watches the stance on ``/gait/phase``
 (nothing else), and pushes them to both controllers once step N has begun; the controllers apply them
 at the impact that ends step N, so steps N+1, ... walk with the tuned gains. The summary says when the
 gains were pushed, whether each controller accepted them, and at which impact each applied them.
@@ -206,7 +206,7 @@ def tuner_command(args, result_path: str) -> tuple[str, list[str]]:
         "-p", f"result_file:={result_path}",
         "-p", f"service_timeout:={float(args.startup_timeout)!r}",
         "-p", f"source:={'tune' if args.tune_live else 'cache'}",
-        "-p", f"gains_file:={subject_tuned_gains(args)}",
+        "-p", f"gains_file:={tune_gains_file(args)}",
     ]  # fmt: skip
     if args.gait:
         ros += ["-p", f"gait_file:={os.path.abspath(args.gait)}"]
@@ -297,6 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
         "they apply them at the impact that ends step N (use with --gains initial or FILE; e.g. --gains initial "
         "--tune-after 5). The start is then x* unless --perturb-deg-s is given: from -2 deg/s the state after "
         "one step of the initial gains is already outside the tuned gains' basin",
+    )  # fmt: skip
+    p.add_argument(
+        "--tune-gains", default="tuned", metavar="tuned|robust|FILE",
+        help="with --tune-after: the gains the tuner pushes: 'tuned' (default: ros2_ws/config/tuned.yaml), 'robust' "
+        "(ros2_ws/config/robust.yaml) or a parameter YAML FILE (e.g. ros2_ws/config/corrected.yaml, the post-impact "
+        "correction's set: its impact_correction is pushed with the other gains)",
     )  # fmt: skip
     p.add_argument(
         "--tune-live", action="store_true",
@@ -409,6 +415,15 @@ def subject_gait_file(subject_file: str) -> Path:
     --out ros2_ws/subjects/STEM.gait.npz``)."""
     p = Path(subject_file)
     return p.with_name(p.stem + ".gait.npz")
+
+
+def tune_gains_file(args) -> Path:
+    """The gains the tuner pushes (``--tune-gains``): 'tuned' is :func:`subject_tuned_gains`, 'robust'
+    ros2_ws/config/robust.yaml, anything else a parameter file."""
+    choice = getattr(args, "tune_gains", "tuned") or "tuned"
+    if choice == "tuned":
+        return subject_tuned_gains(args)
+    return Path(GAIN_FILES[choice]) if choice in GAIN_FILES else Path(os.path.abspath(choice))  # the node's cwd may differ
 
 
 def subject_tuned_gains(args) -> Path:
@@ -527,17 +542,24 @@ def check_arguments(args) -> None:
     if args.tune_after is not None:
         if args.tune_after < 1:
             raise ValueError(f"--tune-after must be >= 1 (the tuned gains take effect at the impact that ends step N), got {args.tune_after}")
-        if args.gains == "tuned":
-            raise ValueError("--tune-after pushes the tuned gains, which --gains tuned (the default) already starts with; "
-                             "add --gains initial (or --gains FILE)")
+        if args.tune_gains == "initial":
+            raise ValueError("--tune-gains initial: the tuner pushes a tuned set (tuned, robust or a parameter FILE)")
+        if args.gains == args.tune_gains:
+            raise ValueError(f"--tune-after pushes the {args.tune_gains} gains (--tune-gains), which --gains {args.gains} "
+                             "already starts with; add --gains initial (or --gains FILE)")
+        if args.tune_live and args.tune_gains != "tuned":
+            raise ValueError(f"--tune-live runs the paper's BMI at start-up; it cannot push --tune-gains {args.tune_gains}")
         if args.tune_after >= args.steps:
             raise ValueError(f"--tune-after {args.tune_after} must be less than --steps {args.steps} (the gains apply at the end of step N)")
     elif args.tune_live:
         raise ValueError("--tune-live needs --tune-after N")
+    elif args.tune_gains != "tuned":
+        raise ValueError(f"--tune-gains {args.tune_gains} needs --tune-after N (the gains the tuner pushes)")
     if args.startup_timeout is None:
         args.startup_timeout = STARTUP_TIMEOUT_TUNE_LIVE if args.tune_live else STARTUP_TIMEOUT
-    if args.tune_after is not None and not args.tune_live and not GAIN_FILES["tuned"].is_file():
-        raise ValueError(f"--tune-after: the tuned gains {GAIN_FILES['tuned']} are missing; run bmi-tune (or use --tune-live)")
+    if args.tune_after is not None and not args.tune_live and not tune_gains_file(args).is_file():
+        raise ValueError(f"--tune-after: the gains to push, {tune_gains_file(args)} (--tune-gains {args.tune_gains}), are missing; "
+                         "run bmi-tune (or use --tune-live)")
     if args.bag and os.path.exists(args.bag) and (not os.path.isdir(args.bag) or os.listdir(args.bag)):
         raise ValueError(f"--bag {args.bag!r} exists and is not an empty directory")
     netns_assignments(args.netns)

@@ -258,7 +258,13 @@ def test_realtime_pacing_never_runs_ahead_of_the_real_time_factor(realtime_run):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--tune-after", "5"], "--tune-after pushes the tuned gains, which --gains tuned (the default) already starts with"),
+        (["--tune-after", "5"], "--tune-after pushes the tuned gains (--tune-gains), which --gains tuned already starts with"),
+        (["--gains", "robust", "--tune-after", "2", "--tune-gains", "robust"], "which --gains robust already starts with"),
+        (["--gains", "initial", "--tune-after", "2", "--tune-gains", "/no/such/gains.yaml"],
+         "the gains to push, /no/such/gains.yaml (--tune-gains /no/such/gains.yaml), are missing"),
+        (["--gains", "initial", "--tune-after", "2", "--tune-gains", "initial"], "--tune-gains initial: the tuner pushes a tuned set"),
+        (["--gains", "initial", "--tune-after", "2", "--tune-live", "--tune-gains", "robust"], "--tune-live runs the paper's BMI at start-up"),
+        (["--tune-gains", "robust"], "--tune-gains robust needs --tune-after N"),
         (["--gains", "initial", "--tune-after", "0"], "--tune-after must be >= 1"),
         (["--gains", "initial", "--steps", "3", "--tune-after", "3"], "--tune-after 3 must be less than --steps 3"),
         (["--tune-live"], "--tune-live needs --tune-after N"),
@@ -277,3 +283,16 @@ def test_bad_flags_fail_before_starting_anything(ros_env, args, message):
     run = subprocess.run([sys.executable, "-m", "biped_ros.run_walking", *args], env=ros_env, capture_output=True, text=True, timeout=60, cwd=REPO)
     assert run.returncode == 2 and message in run.stderr
     assert "started" not in run.stdout
+
+
+@pytest.mark.parametrize("choice, want", [("tuned", "tuned.yaml"), ("robust", "robust.yaml"), ("ros2_ws/config/corrected.yaml", "corrected.yaml")])
+def test_tune_gains_names_the_file_the_tuner_pushes(choice, want):
+    """``--tune-gains``: the tuner node's gains_file parameter is the chosen set (the default: tuned.yaml)."""
+    from biped_ros.run_walking import build_parser, check_arguments, tuner_command
+
+    args = build_parser().parse_args(["--gains", "initial", "--tune-after", "2", "--tune-gains", choice])
+    check_arguments(args)
+    name, argv = tuner_command(args, "/tmp/tuner.json")
+    (param,) = [a for a in argv if a.startswith("gains_file:=")]
+    path = Path(param.split(":=", 1)[1])
+    assert name == "bmi_tuner" and path.name == want and path.is_file()

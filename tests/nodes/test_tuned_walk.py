@@ -81,9 +81,15 @@ def test_default_run_walks_with_the_tuned_gains_and_matches_the_offline_sampled_
     assert_walk_matches_offline(s, model, load_gains_yaml(TUNED), "tuned")
 
 
-def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tmp_path, model, ros_context):
-    """``--gains initial --tune-after 2``: the tuner pushes during step 2, both controllers accept and apply
-    the tuned gains at the impact ending step 2; the run equals the offline loop that switches there.
+CORRECTED = REPO / "ros2_ws" / "config" / "corrected.yaml"
+
+
+@pytest.mark.parametrize("pushed", [TUNED, CORRECTED], ids=["tuned", "corrected"])
+def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tmp_path, model, ros_context, pushed):
+    """``--gains initial --tune-after 2 [--tune-gains FILE]``: the tuner pushes during step 2, both
+    controllers accept and apply the pushed gains at the impact ending step 2; the run equals the offline
+    loop that switches there. ``corrected.yaml`` carries the post-impact correction (impact_correction
+    0.5), which is pushed and applied with the other gains.
     The tuner subscribes to /gait/phase only (read from the graph while it runs). Unperturbed start:
     from -2 deg/s no hand-over converges (see the README, `bench/handover.py`)."""
     import rclpy
@@ -118,7 +124,7 @@ def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tm
 
     try:
         proc, s = biped_run(ros_env, tmp_path, "--gains", "initial", "--tune-after", "2", "--perturb-deg-s", "0",
-                            "--wait-for", "gate", during=watch)
+                            "--tune-gains", str(pushed), "--wait-for", "gate", during=watch)
     finally:
         for node in (probe, *gate):
             node.destroy_node()
@@ -134,12 +140,16 @@ def test_tune_after_changes_the_gains_at_the_impact_that_ends_step_n(ros_env, tm
         assert f"{node} applied new gains at t = " in proc.out and "(the impact ending step 2)" in proc.out, proc.out
         stats = json.loads((tmp_path / "logs" / f"{node}.stats.json").read_text())
         (applied,) = stats["gains_applied"]
+        if pushed == CORRECTED:
+            assert "impact_correction 0 -> 0.5" in applied["changes"], applied
         first_tick_after = np.ceil(s.impacts[1]["t_impact"] / s.control_period) * s.control_period
         assert applied["t"] == pytest.approx(first_tick_after, abs=1e-9)
     assert "bmi_tuner" in proc.logs["bmi_tuner.log"] and "accepted the tuned gains" in proc.logs["bmi_tuner.log"]
 
     initial = controllers_for(initial_gains())
-    tuned = controllers_for(load_gains_yaml(TUNED))
+    gains = load_gains_yaml(pushed)
+    assert [g.impact_correction for g in gains] == ([0.5, 0.5] if pushed == CORRECTED else [0.0, 0.0])
+    tuned = controllers_for(gains)
     x0 = np.asarray(s.initial_state)
     _, impacts, reason = offline_lockstep(model, x0, Stance.RIGHT, *initial, steps=STEPS, switch=(2, *tuned))
     assert reason == ""
