@@ -12,7 +12,8 @@ It also prints the spectral radius of the Poincare map for a family of "physical
 output matrices (what each controller regulates), to show how unstable an intuitive start is on this
 model (the paper's xi0: rho 1.7253 on its model; the shipped xi0: 3.89).
 
-    python bench/handover.py [--steps 30] [--max-n 6] [--periods-ms 1] [--no-scan] [--json FILE]
+    python bench/handover.py [--steps 30] [--max-n 6] [--periods-ms 1] [--gains [LABEL=]FILE ...]
+                             [--starts xstar perturbed] [--no-scan] [--json FILE] [--markdown FILE]
 """
 
 from __future__ import annotations
@@ -83,15 +84,80 @@ def intuitive_scan(lin) -> list[tuple[float, str]]:
     return scan(lin)
 
 
+def parse_gain_sets(items: list[str]) -> dict[str, Path]:
+    """``LABEL=FILE`` or ``FILE`` (labelled by its stem) -> ``{label: path}``; raises SystemExit naming a bad one."""
+    out = {}
+    for item in items:
+        label, sep, path = item.partition("=")
+        if not sep:
+            label, path = Path(item).stem, item
+        if not Path(path).is_file():
+            raise SystemExit(f"bench/handover.py: --gains {item!r}: no such parameter file")
+        if label in out:
+            raise SystemExit(f"bench/handover.py: --gains: label {label!r} given twice")
+        out[label] = Path(path)
+    return out
+
+
+def markdown(out: dict) -> str:
+    """The hand-over from each start, one column per pushed gain set: steps walked, final deviation, converged."""
+    labels = list(out["gains"])
+    lines = ["Steps walked from the start on the initial gains xi0, handed over to each set at the impact that ends "
+             "the step named (the sampled 1 kHz loop of the lockstep graph); **bold**: fell, and why.", "",
+             "| start | hand-over after step | deviation at hand-over | " + " | ".join(labels) + " |",
+             "|---|---|---|" + "---|" * len(labels)]
+    rows = out["rows"]
+    keys = []
+    for r in rows:
+        k = (r["start"], r["n_switch"], r["period_ms"])
+        if k not in keys:
+            keys.append(k)
+    for k in keys:
+        cells = {r["gains"]: r for r in rows if (r["start"], r["n_switch"], r["period_ms"]) == k}
+        any_r = next(iter(cells.values()))
+        n = "never (initial gains only)" if k[1] is None else str(k[1])
+        dev = "—" if k[1] is None else f"{any_r['deviation_at_switch']:.3g}"
+        row = []
+        for label in labels:
+            r = cells.get(label)
+            if r is None:
+                row.append("")
+            elif r["status"] == "completed":
+                row.append(f"{r['steps']}, final {r['final_deviation']:.3g}" + (", **converged**" if r["converged"] else ", not converged"))
+            else:
+                row.append(f"**{r['steps']}** ({_short(r['reason'])})")
+        lines.append(f"| {k[0]} | {n} | {dev} | " + " | ".join(row) + " |")
+    m = out["meta"]
+    lines.append(f"\nFrom: {m['command']} @ {m['git_commit'][:10]} on {m['host']} ({m['cpus']} cores), {m['wall_s']:.0f} s")
+    return "\n".join(lines)
+
+
+def _short(reason: str) -> str:
+    for key, word in (("scuffing", "scuffing"), ("impulse", "landing impulse"), ("stick", "foot would not stick"),
+                      ("lift off", "stance lift-off"), ("pelvis", "pelvis low"), ("no impact", "no impact")):
+        if key in reason:
+            return word
+    return reason[:40]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench/handover.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--max-n", type=int, default=6, help="hand over after steps 1..N (6)")
     ap.add_argument("--periods-ms", type=float, nargs="+", default=[1.0])
-    ap.add_argument("--gains", default=str(REPO / "ros2_ws" / "config" / "tuned.yaml"))
+    ap.add_argument("--gains", nargs="+", default=[str(REPO / "ros2_ws" / "config" / "tuned.yaml")], metavar="[LABEL=]FILE",
+                    help="the gain sets handed over to, each a parameter YAML (e.g. robust=ros2_ws/config/robust.yaml; "
+                         "a post-impact correction in the file is used); default: tuned.yaml")
+    ap.add_argument("--starts", nargs="+", choices=("xstar", "perturbed"), default=["xstar", "perturbed"],
+                    help="the starts: xstar (the exact fixed point) and perturbed (x* with -2 deg/s on the torso roll rate)")
     ap.add_argument("--no-scan", action="store_true", help="skip the scan of intuitive initial outputs")
     ap.add_argument("--json", type=Path, help="write every row here")
+    ap.add_argument("--markdown", type=Path, help="write the side-by-side table of the gain sets here")
     args = ap.parse_args(argv)
+    gain_sets = parse_gain_sets(args.gains)
+
+    import os
+    import platform
 
     from biped_core.closed_loop import decentralized_controller
     from biped_core.gains import initial_gains
@@ -99,41 +165,51 @@ def main(argv=None) -> int:
     from biped_core.gait import Gait
     from biped_core.layout import COORDINATE_NAMES, NQ
     from biped_core.model import build_model
+    from biped_core.provenance import git_commit
 
+    wall0 = time.perf_counter()
     model, gait = build_model(), Gait.load()
     ctl0 = decentralized_controller(model, gait, *initial_gains())
-    ctl1 = decentralized_controller(model, gait, *load_gains_yaml(args.gains))
-    starts = {"x*": gait.x_star.copy()}
-    xp = gait.x_star.copy()
-    xp[NQ + COORDINATE_NAMES.index("torso_roll")] += np.radians(-2.0)
-    starts["x* -2 deg/s d torso_roll"] = xp
-    out = {"rows": [], "floor": {}, "floor_factor": FLOOR_FACTOR}
+    targets = {label: decentralized_controller(model, gait, *load_gains_yaml(path)) for label, path in gain_sets.items()}
+    starts = {}
+    if "xstar" in args.starts:
+        starts["x*"] = gait.x_star.copy()
+    if "perturbed" in args.starts:
+        xp = gait.x_star.copy()
+        xp[NQ + COORDINATE_NAMES.index("torso_roll")] += np.radians(-2.0)
+        starts["x* -2 deg/s d torso_roll"] = xp
+    out = {"rows": [], "floor": {}, "floor_factor": FLOOR_FACTOR,
+           "gains": {label: os.path.relpath(path, REPO) for label, path in gain_sets.items()}}
     for p in args.periods_ms:
         dt = p / 1e3
-        t0 = time.perf_counter()
-        ref = run(model, gait, ctl1, ctl1, gait.x_star, None, args.steps, dt)
-        floor = ref["final_deviation"]
-        out["floor"][p] = floor
-        print(f"handover, ZOH {p:g} ms, {args.steps} steps: tuned gains from x* end at {floor:.3g} (the floor; "
-              f"converged = below {FLOOR_FACTOR:g}x that; {time.perf_counter() - t0:.0f} s)", flush=True)
-        for label, x0 in starts.items():
-            alone = None
-            for n in [None, *range(1, args.max_n + 1)]:
-                if alone is not None and alone["status"] != "completed" and n > alone["steps"]:
-                    print(f"  {label:<26s} (no hand-over after step {n} or later: the initial gains fall in step {alone['steps'] + 1})")
-                    break
-                t0 = time.perf_counter()
-                r = run(model, gait, ctl0, ctl1, x0, n, args.steps, dt)
-                alone = r if n is None else alone
-                r["converged"] = bool(r["status"] == "completed" and r["final_deviation"] < FLOOR_FACTOR * floor)
-                r.update(start=label, period_ms=p)
-                out["rows"].append(r)
-                what = "initial gains only" if n is None else f"tuned after step {n}"
-                at = "" if n is None else f"deviation at the hand-over {r['deviation_at_switch']:.3g}; "
-                end = (f"walked {r['steps']} of {args.steps}, final {r['final_deviation']:.3g}" if r["status"] == "completed"
-                       else f"fell in step {r['steps'] + 1} ({r['reason']})")
-                print(f"  {label:<26s} {what:<20s} {at}{end} -> {'CONVERGED' if r['converged'] else 'no'} "
-                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        for label, ctl1 in targets.items():
+            t0 = time.perf_counter()
+            ref = run(model, gait, ctl1, ctl1, gait.x_star, None, args.steps, dt)
+            floor = ref["final_deviation"]
+            out["floor"][p if len(targets) == 1 else f"{label} {p:g}"] = floor
+            print(f"handover to {label}, ZOH {p:g} ms, {args.steps} steps: {label} gains from x* end at {floor:.3g} (the floor; "
+                  f"converged = below {FLOOR_FACTOR:g}x that; {time.perf_counter() - t0:.0f} s)", flush=True)
+            for start, x0 in starts.items():
+                alone = None
+                for n in [None, *range(1, args.max_n + 1)]:
+                    if alone is not None and alone["status"] != "completed" and n > alone["steps"]:
+                        print(f"  {start:<26s} (no hand-over after step {n} or later: the initial gains fall in step {alone['steps'] + 1})")
+                        break
+                    t0 = time.perf_counter()
+                    r = run(model, gait, ctl0, ctl1, x0, n, args.steps, dt)
+                    alone = r if n is None else alone
+                    r["converged"] = bool(r["status"] == "completed" and r["final_deviation"] < FLOOR_FACTOR * floor)
+                    r.update(start=start, period_ms=p, gains=label)
+                    out["rows"].append(r)
+                    what = "initial gains only" if n is None else f"{label} after step {n}"
+                    at = "" if n is None else f"deviation at the hand-over {r['deviation_at_switch']:.3g}; "
+                    end = (f"walked {r['steps']} of {args.steps}, final {r['final_deviation']:.3g}" if r["status"] == "completed"
+                           else f"fell in step {r['steps'] + 1} ({r['reason']})")
+                    print(f"  {start:<26s} {what:<20s} {at}{end} -> {'CONVERGED' if r['converged'] else 'no'} "
+                          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    out["meta"] = {"command": " ".join(["python", "bench/handover.py", *(argv if argv is not None else sys.argv[1:])]),
+                   "git_commit": git_commit() or "unknown", "host": platform.node(), "cpus": os.cpu_count(),
+                   "wall_s": time.perf_counter() - wall0}
     if not args.no_scan:
         from biped_core.poincare import linearize_orbit
 
@@ -148,9 +224,14 @@ def main(argv=None) -> int:
         joints = pick["human joints (own stance) / joints (own swing); prosthesis joints / joints"]
         print(f"  ... largest {scan[-1][0]:.4g}; the shipped xi0 (human torso / thigh, prosthesis joints): {shipped:.4g}; "
               f"both tracking their own joints: {joints:.4g}")
+    out["meta"]["wall_s"] = time.perf_counter() - wall0
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))
         print(f"wrote {args.json}")
+    if args.markdown:
+        args.markdown.write_text(markdown(out) + "\n")
+        print(f"wrote {args.markdown}")
     return 0
 
 
