@@ -353,6 +353,24 @@ def run_basins(
     return out
 
 
+def gains_from_file(path: Path) -> tuple[str, np.ndarray, float, float, float]:
+    """``(label, xi, k0, k1, impact_correction)`` of a gains parameter YAML; raises BasinError naming what is wrong
+    (a missing file, or two subsystems with different k0, k1 or impact_correction, which one bisection cannot walk)."""
+    from biped_core.errors import ParameterError
+    from biped_core.gains import xi_from_gains
+    from biped_core.gains_io import load_gains_yaml
+
+    try:
+        human, prosthesis = load_gains_yaml(path)
+    except (OSError, ParameterError) as err:
+        raise BasinError(f"--gains {str(path)!r}: {err}") from None
+    for name in ("k0", "k1", "impact_correction"):
+        if getattr(human, name) != getattr(prosthesis, name):
+            raise BasinError(f"--gains {str(path)!r}: the two controllers differ in {name} ({getattr(human, name)} / "
+                             f"{getattr(prosthesis, name)}); the basin walks take one value")
+    return Path(path).stem, np.asarray(xi_from_gains(human, prosthesis), dtype=float), human.k0, human.k1, human.impact_correction
+
+
 def parse_components(text: str) -> list[int]:
     """``"0,1,8"`` -> [0, 1, 8]."""
     try:
@@ -366,7 +384,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from biped_core.cli_text import plain
 
     ap = argparse.ArgumentParser(prog="python -m bmi_tuner.basin", description=plain(__doc__.split("\n")[0]))
-    ap.add_argument("--xi", type=Path, default=DEFAULT_XI, help="tuned gains as a .xi.npy parameter vector (ros2_ws/config/tuned.xi.npy), labelled 'tuned'")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--xi", type=Path, default=DEFAULT_XI, help="tuned gains as a .xi.npy parameter vector (ros2_ws/config/tuned.xi.npy), labelled 'tuned'")
+    src.add_argument("--gains", type=Path, default=None, metavar="FILE",
+                     help="the gains as a parameter YAML instead (e.g. ros2_ws/config/robust.yaml): its xi, k0, k1 and "
+                          "impact_correction, labelled by the file's stem")
     ap.add_argument("--initial", action="store_true", help="also bisect the initial gains (label 'initial', bounds [lo, --hi-initial])")
     ap.add_argument("--readings", nargs="+", choices=READINGS, default=list(READINGS),
                     help="single: reading (a), each component alone at +-amp; all: reading (b), the nine at -amp (both)")
@@ -387,21 +409,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.steps < 1:
             raise BasinError(f"--steps must be >= 1, got {args.steps}")
-        if not args.xi.is_file():
+        beta = 0.0
+        if args.gains is not None:
+            label, xi, args.k0, args.k1, beta = gains_from_file(args.gains)
+            xis = {label: xi}
+        elif not args.xi.is_file():
             raise BasinError(f"--xi {str(args.xi)!r} is not a file (bmi-tune writes ros2_ws/config/tuned.xi.npy)")
-        xis = {"tuned": np.load(args.xi)}
+        else:
+            label, xis = "tuned", {"tuned": np.load(args.xi)}
         if args.initial:
             from biped_core.gains import initial_gains, xi_from_gains
 
             xis["initial"] = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
-        specs = [BasinSpec(label, r, hi=args.hi if label == "tuned" else args.hi_initial, lo=args.lo, resolution=args.resolution)
-                 for label in xis for r in args.readings]
-        settings = settings_of(xis, n_steps=args.steps, gait_path=args.gait, subject_path=args.subject, k0=args.k0, k1=args.k1)
+        specs = [BasinSpec(name, r, hi=args.hi if name == label else args.hi_initial, lo=args.lo, resolution=args.resolution)
+                 for name in xis for r in args.readings]
+        settings = settings_of(xis, n_steps=args.steps, gait_path=args.gait, subject_path=args.subject, k0=args.k0, k1=args.k1,
+                               impact_correction=beta)
         results = ResultsFile(args.json, TOOL, settings, result_key, resume=args.resume)
         print(f"basin: {len(specs)} bisection(s) ({', '.join(s.name for s in specs)}), {len(results.results)} walks already in "
               f"{args.json}", flush=True)
         basins = run_basins(specs, xis, results, components=args.components, n_steps=args.steps, gait_path=args.gait,
-                            subject_path=args.subject, k0=args.k0, k1=args.k1, executor=args.executor, workers=args.workers,
+                            subject_path=args.subject, k0=args.k0, k1=args.k1, impact_correction=beta, executor=args.executor, workers=args.workers,
                             scheduler=args.scheduler, progress=lambda line: print(line, flush=True))
     except (BasinError, CampaignError, OSError) as exc:
         print(f"basin: {type(exc).__name__}: {exc}", file=sys.stderr)
