@@ -220,3 +220,22 @@ def test_bmi_tune_runs_the_four_bisections_and_reports_them(tmp_path, monkeypatc
     with pytest.raises(SystemExit) as exc:
         cli.main(["--scheduler", "tcp://host:8786"])
     assert exc.value.code == 2 and "--scheduler needs --executor dask" in capsys.readouterr().err
+
+
+def test_gains_file_gives_its_xi_gains_and_correction(tmp_path):
+    """``--gains FILE``: the file's xi (as bmi-tune's .xi.npy of the same set), k0, k1 and impact correction;
+    a file whose two controllers differ in one of them is refused, naming it."""
+    from bmi_tuner.basin import gains_from_file
+
+    label, xi, k0, k1, beta = gains_from_file(REPO / "ros2_ws" / "config" / "corrected.yaml")
+    assert label == "corrected" and (k0, k1, beta) == (900.0, 60.0, 0.5)
+    np.testing.assert_allclose(xi, np.load(REPO / "ros2_ws" / "config" / "corrected.xi.npy"), rtol=0, atol=1e-12)
+    text = (REPO / "ros2_ws" / "config" / "corrected.yaml").read_text()
+    head, sep, tail = text.partition("/prosthesis_controller:")
+    assert sep and "impact_correction: 0.5" in tail
+    odd = tmp_path / "odd.yaml"
+    odd.write_text(head + sep + tail.replace("impact_correction: 0.5", "impact_correction: 0.25", 1))
+    with pytest.raises(BasinError, match="differ in impact_correction"):
+        gains_from_file(odd)
+    with pytest.raises(BasinError, match="no_such"):
+        gains_from_file(tmp_path / "no_such.yaml")
