@@ -568,12 +568,14 @@ def simulate_sampled(
     options: SimOptions | None = None,
     raise_on_fall: bool = True,
     latency_ticks: int = 0,
+    progress: Callable[[StepRecord], None] | None = None,
 ) -> SimulationResult:
     """Simulate with a sampled controller: u_k = controller(t_k, x_k, stance_k), held for ``dt``.
 
     ``latency_ticks`` delays the command by that many control periods (the zero command is used
     before the first one arrives is *not* assumed: the first commands are computed from the initial
-    state). Records one sample per control period.
+    state). Records one sample per control period. ``progress(step_record)`` is called after each
+    impact, as in :func:`simulate` (an exception it raises ends the run and propagates).
     """
     from .loop import Plant  # the plant step of the closed loop (it imports this module)
 
@@ -592,6 +594,9 @@ def simulate_sampled(
         rec.add(state.t, state.x, u, state.stance, last_contact_force(ws))
         r = plant.step(u)
         rec.steps.extend(r.impacts)
+        if progress is not None:
+            for record in r.impacts:
+                progress(record)
         if r.fall_reason:
             return _fell(rec, r.fall_reason, raise_on_fall)
     return rec.result("completed")

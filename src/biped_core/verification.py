@@ -5,6 +5,12 @@ velocity components" and walk 50 steps. Both readings are run: (a) each of the 9
 alone, at -2 and at +2 deg/s (18 walks); (b) all 9 together at -2 deg/s. A walk *converges* when it
 completes its steps and the deviation from x* at the last stride is below ``CONVERGED_RATIO`` of the
 initial one (max-norm over the 18 states).
+
+With a control period (``walk(..., period=dt)``) the walk runs the sampled loop of the ROS graph
+(zero-order hold, :func:`biped_core.simulate.simulate_sampled`). That loop does not return to x*: it
+settles on its own orbit, an O(dt) offset away (:func:`sampled_floor`, 1.3e-2 at 1 ms for the tuned
+gains), so there a walk converges when it completes its steps and ends below ``SAMPLED_FLOOR_FACTOR``
+times that floor.
 """
 
 from __future__ import annotations
@@ -20,13 +26,17 @@ from .gait import Gait
 from .gains import DEFAULT_K0, DEFAULT_K1
 from .layout import COORDINATE_NAMES, NQ, Stance
 from .model import BipedModel, build_model
-from .simulate import SimOptions, simulate
+from .simulate import SimOptions, simulate, simulate_sampled
 
 #: Final / initial deviation below which a walk counts as converged (the issue's 1e-3).
 CONVERGED_RATIO = 1e-3
 #: Integrator tolerance of the proof walks: the deviation floor it leaves (~1e-9 relative for a
 #: 2 deg/s start) is six orders below CONVERGED_RATIO.
 WALK_RTOL = 1e-9
+#: A sampled walk converges when it ends below this multiple of the floor: the unperturbed sampled walk's
+#: own deviation from x* after the same steps (2x leaves room for the slow tail of the transient without
+#: counting a walk that still drifts; the same factor as bench/handover.py).
+SAMPLED_FLOOR_FACTOR = 2.0
 
 
 @dataclass(frozen=True)
@@ -67,6 +77,14 @@ class Walk:
         return d
 
 
+def sampled_floor(model: BipedModel, gait: Gait, controller, n_steps: int, period: float) -> float:
+    """The sampled loop's own offset from x*: ||x - x*||_inf at the last right-stance section of the
+    unperturbed walk of ``n_steps`` at ``period`` s (raises RobotFell if that walk falls)."""
+    res = simulate_sampled(model, gait.x_star.copy(), controller, n_steps, dt=period)
+    sections = [s.x_plus for s in res.steps if s.index % 2 == 1]
+    return float(np.abs(sections[-1] - gait.x_star).max()) if sections else float(np.abs(res.steps[-1].x_plus - gait.x_star).max())
+
+
 def perturbed_state(gait: Gait, component: int | None, amplitude_deg_s: float) -> np.ndarray:
     """x* with ``amplitude_deg_s`` added to one velocity component (or all nine if None)."""
     x0 = gait.x_star.copy()
@@ -90,16 +108,32 @@ def walk(
     stop_when_converged: bool = False,
     controller=None,
     impact_correction: float = 0.0,
+    period: float = 0.0,
+    floor: float | None = None,
 ) -> Walk:
     """Walk ``n_steps`` from a perturbed x* with the decentralized controllers of ``xi``.
 
     With ``stop_when_converged`` the walk ends at the first stride whose deviation is below
-    ``CONVERGED_RATIO`` of the initial one (used by the basin bisection).
+    ``CONVERGED_RATIO`` of the initial one (used by the basin bisection). With ``period`` (s, > 0) it runs
+    the sampled loop instead and converges when it ends below ``SAMPLED_FLOOR_FACTOR * floor``
+    (``floor``: :func:`sampled_floor` of the same controller, period and steps; required); it then always
+    walks all ``n_steps`` (a sampled walk starting near its floor says nothing early).
     """
     ctrl = controller or decentralized_controller(model, gait, xi=xi, k0=k0, k1=k1, impact_correction=impact_correction)
     x0 = perturbed_state(gait, component, amplitude_deg_s)
     d0 = float(np.abs(x0 - gait.x_star).max())
     dev = [d0]
+    if period:
+        if not period > 0 or floor is None or not floor > 0:
+            raise ValueError(f"a sampled walk needs period > 0 s and its floor > 0 (sampled_floor), got period {period!r}, floor {floor!r}")
+
+        def on_step(step):
+            if step.index % 2 == 1:
+                dev.append(float(np.abs(step.x_plus - gait.x_star).max()))
+
+        res = simulate_sampled(model, x0, ctrl, n_steps, dt=period, raise_on_fall=False, progress=on_step)
+        converged = res.status == "completed" and dev[-1] < SAMPLED_FLOOR_FACTOR * floor
+        return Walk(component, float(amplitude_deg_s), res.n_steps, res.status, res.reason, dev, bool(converged))
 
     class _Done(Exception):
         pass

@@ -2,9 +2,9 @@
 
 Command line (the same stage alone, from saved gains)::
 
-    python -m bmi_tuner.basin [--xi ros2_ws/config/tuned.xi.npy] [--initial] [--readings single all]
+    python -m bmi_tuner.basin [--xi ros2_ws/config/tuned.xi.npy | --gains FILE.yaml] [--initial] [--readings single all]
                               [--components 0,1,...] [--hi 8] [--hi-initial 2] [--resolution 0.125]
-                              [--steps 50] [--json ros2_ws/out/basin_walks.json] [--resume]
+                              [--steps 50] [--period S] [--json ros2_ws/out/basin_walks.json] [--resume]
                               [--executor {process,dask}] [--scheduler ADDRESS] [--workers N]
 
 The basin of one gain set and one reading is the largest amplitude (deg/s) of the velocity error at x* for
@@ -12,6 +12,8 @@ which the reading converges: reading (a), ``single``: each listed velocity compo
 +amp (all 18 walks converge); reading (b), ``all``: the nine together at -amp. It is found by bisection on
 [lo, hi] to ``resolution``, exactly as :func:`biped_core.verification.basin` does (hi first; then the
 midpoints), every probe being a set of walks of the full nonlinear model that stop as soon as they converge.
+With ``--period S`` the walks run the sampled loop of the ROS graph (zero-order hold at S) instead, each to
+its last step, and converge by the sampled criterion of :func:`biped_core.verification.walk`.
 
 What scales: a bisection is sequential (each probe depends on the last), but
 
@@ -164,8 +166,9 @@ _W: dict = {}
 
 
 def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: float, k1: float,
-                impact_correction: float = 0.0) -> None:
-    """Once per worker process: the model, the gait and a controller per gain set (``xis``: label -> list of xi)."""
+                impact_correction: float = 0.0, period: float = 0.0, n_steps: int = 50) -> None:
+    """Once per worker process: the model, the gait and a controller per gain set (``xis``: label -> list of xi);
+    for the sampled loop (``period`` > 0) also each set's floor (:func:`biped_core.verification.sampled_floor`)."""
     from biped_core.closed_loop import decentralized_controller
     from biped_core.gait import Gait
     from biped_core.model import build_model
@@ -177,6 +180,11 @@ def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: 
     _W["controllers"] = {label: decentralized_controller(model, gait, xi=x, k0=k0, k1=k1, impact_correction=impact_correction)
                          for label, x in _W["xi"].items()}
     _W["k"] = (k0, k1)
+    _W["period"] = float(period)
+    if period:
+        from biped_core.verification import sampled_floor
+
+        _W["floor"] = {label: sampled_floor(model, gait, c, n_steps, period) for label, c in _W["controllers"].items()}
 
 
 def run_walk(job: tuple) -> dict:
@@ -186,17 +194,20 @@ def run_walk(job: tuple) -> dict:
     gains, component, amplitude, n_steps = job
     k0, k1 = _W["k"]
     t0 = time.perf_counter()
+    period = _W.get("period", 0.0)
     w = walk(_W["model"], _W["gait"], _W["xi"][gains], component, amplitude, n_steps=n_steps, k0=k0, k1=k1,
-             stop_when_converged=True, controller=_W["controllers"][gains])
+             stop_when_converged=not period, controller=_W["controllers"][gains], period=period,
+             floor=_W["floor"][gains] if period else None)
     return {"gains": gains, **w.as_dict(), "wall_s": time.perf_counter() - t0}
 
 
 # --- the campaign ---------------------------------------------------------------------------------------------
 
 
-def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, k1: float, impact_correction: float = 0.0) -> dict:
+def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, k1: float, impact_correction: float = 0.0,
+                period: float = 0.0) -> dict:
     """What makes a walk the same walk (a resumed file must match): steps, gait and subject, gains, k0, k1
-    (and the impact correction when it is on: files of the paper's law keep their settings)."""
+    (and the impact correction and the sampled loop's period when on: earlier files keep their settings)."""
     from biped_core.gait import default_gait_path
 
     gait = Path(gait_path) if gait_path is not None else default_gait_path()
@@ -208,6 +219,7 @@ def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, 
         "k0": float(k0),
         "k1": float(k1),
         **({"impact_correction": float(impact_correction)} if impact_correction else {}),
+        **({"period_s": float(period)} if period else {}),
     }
 
 
@@ -223,6 +235,7 @@ def run_basins(
     k0: float = DEFAULT_K0,
     k1: float = DEFAULT_K1,
     impact_correction: float = 0.0,
+    period: float = 0.0,
     executor: str = "process",
     workers: int = 2,
     scheduler: str | None = None,
@@ -293,8 +306,10 @@ def run_basins(
 
     initargs = (None if subject_path is None else str(subject_path), None if gait_path is None else str(gait_path),
                 {label: [float(v) for v in np.asarray(x, dtype=float)] for label, x in xis.items()}, float(k0), float(k1))
-    if impact_correction:
+    if impact_correction or period:
         initargs = (*initargs, float(impact_correction))
+    if period:
+        initargs = (*initargs, float(period), int(n_steps))
     if job is None:
         job, initializer = run_walk, init_worker
     runner = JobRunner(job, executor=executor, workers=workers, scheduler=scheduler, initializer=initializer,
@@ -398,6 +413,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--lo", type=float, default=0.0, help="lower bound, deg/s (0)")
     ap.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION, help=f"bisection resolution, deg/s ({DEFAULT_RESOLUTION:g})")
     ap.add_argument("--steps", type=int, default=50, help="steps per walk; a walk stops once converged (50)")
+    ap.add_argument("--period", type=float, default=0.0, metavar="S",
+                    help="walk the sampled loop of the ROS graph at this control period, s (e.g. 0.001; default 0: "
+                         "continuous control). A sampled walk converges when it ends below "
+                         "verification.SAMPLED_FLOOR_FACTOR times the floor of its unperturbed walk")
     ap.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain, 1/s^2 ({DEFAULT_K0:g})")
     ap.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain, 1/s ({DEFAULT_K1:g})")
     ap.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
@@ -423,13 +442,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             xis["initial"] = xi_from_gains(*initial_gains(k0=args.k0, k1=args.k1))
         specs = [BasinSpec(name, r, hi=args.hi if name == label else args.hi_initial, lo=args.lo, resolution=args.resolution)
                  for name in xis for r in args.readings]
+        if not (args.period == 0 or 0 < args.period <= 0.02):
+            raise BasinError(f"--period must be 0 (continuous) or in (0, 0.02] s, got {args.period}")
         settings = settings_of(xis, n_steps=args.steps, gait_path=args.gait, subject_path=args.subject, k0=args.k0, k1=args.k1,
-                               impact_correction=beta)
+                               impact_correction=beta, period=args.period)
         results = ResultsFile(args.json, TOOL, settings, result_key, resume=args.resume)
         print(f"basin: {len(specs)} bisection(s) ({', '.join(s.name for s in specs)}), {len(results.results)} walks already in "
               f"{args.json}", flush=True)
         basins = run_basins(specs, xis, results, components=args.components, n_steps=args.steps, gait_path=args.gait,
-                            subject_path=args.subject, k0=args.k0, k1=args.k1, impact_correction=beta, executor=args.executor, workers=args.workers,
+                            subject_path=args.subject, k0=args.k0, k1=args.k1, impact_correction=beta, period=args.period,
+                            executor=args.executor, workers=args.workers,
                             scheduler=args.scheduler, progress=lambda line: print(line, flush=True))
     except (BasinError, CampaignError, OSError) as exc:
         print(f"basin: {type(exc).__name__}: {exc}", file=sys.stderr)
