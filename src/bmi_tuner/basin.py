@@ -242,6 +242,7 @@ def run_basins(
     progress: Callable[[str], None] | None = print,
     job: Callable[[tuple], dict] | None = None,
     initializer: Callable | None = None,
+    provenance: dict | None = None,
 ) -> dict[str, float]:
     """Run the bisections ``specs`` together, every walk a job; returns ``{spec.name: basin in deg/s}``.
 
@@ -270,6 +271,9 @@ def run_basins(
         The walk job and its per-process initializer (default :func:`run_walk`, :func:`init_worker`; the
         tests put a synthetic walk here). ``job((gains, component, amplitude, n_steps))`` returns a dict
         with at least ``gains, component, amplitude_deg_s, converged, label, status, steps, wall_s``.
+    provenance : dict, optional
+        Extra ``meta`` of the finished file (e.g. ``{"command": ...}``); the commit, host and cores are
+        always recorded.
 
     Raises
     ------
@@ -360,7 +364,13 @@ def run_basins(
         if started:
             runner.__exit__(None, None, None)
     out = {b.spec.name: float(b.result) for b in bis}
-    results.write({"complete": True, "walks_run": ran, "walks_reused": reused, "wall_s": time.perf_counter() - t0},
+    import os
+    import platform
+
+    from biped_core.provenance import git_commit
+
+    where = {"git_commit": git_commit() or "unknown", "host": platform.node(), "cpus": os.cpu_count(), **(provenance or {})}
+    results.write({"complete": True, "walks_run": ran, "walks_reused": reused, "wall_s": time.perf_counter() - t0, **where},
                   {"walks": list(results.results.values()),
                    "basins": [{"gains": b.spec.gains, "reading": b.spec.reading, "lo": b.spec.lo, "hi": b.spec.hi,
                                "resolution": b.spec.resolution, "basin_deg_s": b.result,
@@ -452,6 +462,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         basins = run_basins(specs, xis, results, components=args.components, n_steps=args.steps, gait_path=args.gait,
                             subject_path=args.subject, k0=args.k0, k1=args.k1, impact_correction=beta, period=args.period,
                             executor=args.executor, workers=args.workers,
+                            provenance={"command": " ".join(["python", "-m", TOOL, *(sys.argv[1:] if argv is None else argv)])},
                             scheduler=args.scheduler, progress=lambda line: print(line, flush=True))
     except (BasinError, CampaignError, OSError) as exc:
         print(f"basin: {type(exc).__name__}: {exc}", file=sys.stderr)
