@@ -58,6 +58,12 @@ SOURCES = {
                                "bmi-tune --robust --impact-correction 0.5 --robust-start ros2_ws/config/corrected.xi.npy "
                                "--scenarios ros2_ws/config/robust_scenarios.yaml --robust-iter 10 --no-proof "
                                "--out ros2_ws/config/corrected_robust.yaml --json ros2_ws/config/corrected_robust_report.json"),
+    "basin_robust": Source("docs/data/basin_robust.json",
+                           "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --json docs/data/basin_robust.json"),
+    "basin_robust_1khz": Source("docs/data/basin_robust_1khz.json",
+                                "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --period 0.001 --json docs/data/basin_robust_1khz.json"),
+    "basin_tuned_1khz": Source("docs/data/basin_tuned_1khz.json",
+                               "python -m bmi_tuner.basin --gains ros2_ws/config/tuned.yaml --period 0.001 --json docs/data/basin_tuned_1khz.json"),
     "tuned_d3": Source("ros2_ws/config/tuned_d3.json",
                        "bmi-tune --output-degree 3 --no-refine --no-proof --no-basin --json ros2_ws/config/tuned_d3.json "
                        "--out ros2_ws/config/tuned_d3.yaml"),
