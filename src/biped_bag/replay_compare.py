@@ -111,6 +111,8 @@ class CompareResult:
     kind_mismatches : int
         Ticks answered by the control law in one run and by the safe command in the other (the kinds of
         the commands' status, ``/<subsystem>/command_status``).
+    first_kind_mismatch : tuple or None
+        ``(t in s, recorded kind, replayed kind)`` of the first of them.
     parameters : dict
         The parameters the replayed node was started with.
     changes_applied : int
@@ -124,6 +126,7 @@ class CompareResult:
     missing: list = field(default_factory=list)
     extra: list = field(default_factory=list)
     kind_mismatches: int = 0
+    first_kind_mismatch: tuple | None = None
     parameters: dict = field(default_factory=dict)
     changes_applied: int = 0
 
@@ -140,7 +143,9 @@ class CompareResult:
         if self.extra:
             lines.append(f"{len(self.extra)} replayed commands have no recorded counterpart")
         if self.kind_mismatches:
-            lines.append(f"{self.kind_mismatches} ticks answered by the control law in one run and the safe command in the other")
+            lines.append(f"{self.kind_mismatches} ticks answered by the control law in one run and the safe command in the other"
+                         + (" (first at t = {:.4f} s: recorded {}, replayed {})".format(*self.first_kind_mismatch)
+                            if self.first_kind_mismatch else ""))
         verdict = "identical" if self.ok(tolerance) else "DIFFERENT"
         lines.append(f"result: {verdict} (tolerance {tolerance:g} N m)")
         return "\n".join(lines)
@@ -432,7 +437,10 @@ def compare(
             continue
         (u_rec, f_rec), (u_rep, f_rep) = rec_cmds[stamp], replayed[stamp]
         diffs.append(np.abs(u_rep - u_rec))
-        result.kind_mismatches += int(f_rec != f_rep)
+        if f_rec != f_rep:
+            result.kind_mismatches += 1
+            if result.first_kind_mismatch is None:
+                result.first_kind_mismatch = (stamp / 1e9, f_rec, f_rep)
     result.extra = sorted(set(replayed) - set(rec_cmds))
     result.compared = len(diffs)
     if diffs:

@@ -160,8 +160,14 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
 
     domain = fresh_domain()
     bag_dir, logs = tmp_path / "bag", tmp_path / "logs"
+    # The initial gains, with input_timeout 5 s instead of 0.5: staleness is wall time, and on a loaded CI
+    # machine a lockstep stall of one controller over 0.5 s once faulted a tick of the other in the run
+    # (a safe command the replay, which this test compares, did not give). Not what this test is about.
+    quiet = tmp_path / "initial_slow_timeout.yaml"
+    quiet.write_text("/**:\n  ros__parameters:\n    input_timeout: 5.0\n")
+    run_args = [a if a != "initial" else str(quiet) for a in SHORT_RUN]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(STEPS), *SHORT_RUN, "--bag", str(bag_dir), "--bag-clock", "wall", "--log-dir", str(logs),
+        [sys.executable, "-m", "biped_ros.run_walking", "--steps", str(STEPS), *run_args, "--bag", str(bag_dir), "--bag-clock", "wall", "--log-dir", str(logs),
          "--summary", str(tmp_path / "summary.json"), "--wait-for", "gate"],
         env=ros_env(domain), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -201,6 +207,7 @@ def test_gain_change_during_a_recorded_run_is_in_the_bag_when_applied(tmp_path):
     change = next(c for c in parameter_history(bag) if c.node == "/prosthesis_controller" and c.name == "k0" and c.source == "changed")
     assert change.value == 1600.0 and t0 <= change.log_time_ns <= t1
     assert parameters_at(bag, change.log_time_ns - 1)["/prosthesis_controller"]["k0"] == 900.0
+    assert parameters_at(bag, change.log_time_ns - 1)["/human_controller"]["input_timeout"] == 5.0
     assert parameters_at(bag, change.log_time_ns)["/prosthesis_controller"]["k0"] == 1600.0
     assert parameters_at(bag, change.log_time_ns)["/human_controller"]["k0"] == 900.0
 
