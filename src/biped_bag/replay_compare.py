@@ -15,7 +15,8 @@
    change is replayed. The node's ``input_timeout`` is raised to 0.6 x ``--tick-timeout``
    (:func:`replay_input_timeout`): the player's pauses are not silent sensors.
 2. Only the node's own sensor topics (``layout.ALLOWED_SUBSCRIPTIONS``) are played, as the recorded
-   bytes, in recorded order and in lockstep with the node's answers: when tick k's messages are all
+   bytes, in tick order (each topic's messages in recorded order, :func:`tick_order`) and in lockstep
+   with the node's answers: when tick k's messages are all
    out (or the next tick begins), the player waits for the node's command stamped k -- if the run
    recorded one -- before it goes on. Out-of-order or mis-stamped messages of the run are played where
    they were, so faults replay too.
@@ -166,7 +167,8 @@ def _subsystem(node: str):
 
 
 def sensor_messages(bag: Bag, node: str) -> list[SensorMessage]:
-    """The node's sensor messages (its ``ALLOWED_SUBSCRIPTIONS``) in log-time order, raw, with their stamps."""
+    """The node's sensor messages (its ``ALLOWED_SUBSCRIPTIONS``), raw, with their stamps, in tick order:
+    :func:`tick_order` of the log-time order."""
     from rclpy.serialization import deserialize_message
 
     from biped_ros.stamps import ns_from_stamp
@@ -182,7 +184,24 @@ def sensor_messages(bag: Bag, node: str) -> list[SensorMessage]:
     for name, log_ns, data in bag.messages(names, raw=True):
         stamp = ns_from_stamp(deserialize_message(data, classes[name]).header.stamp)
         out.append(SensorMessage(name, log_ns, stamp, bytes(data)))
-    return out
+    return tick_order(out)
+
+
+def tick_order(msgs: list[SensorMessage]) -> list[SensorMessage]:
+    """Merge the topics' streams by stamp, each topic's own messages kept in their recorded order.
+
+    A wall-clock bag logs each message when the recorder received it, and the recorder's reader of one
+    topic can fall behind another's: tick k's IMU logged after tick k+1's phase. The controller did not
+    see that order (in lockstep tick k+1 is sent only after tick k was answered), and a replay in log
+    order would hold tick k until its answer times out. Within a topic the recorded order is the order
+    of delivery (one reliable writer), so a mis-stamped message stays where its topic delivered it.
+    """
+    import heapq
+
+    streams: dict[str, list[SensorMessage]] = {}
+    for m in msgs:
+        streams.setdefault(m.topic, []).append(m)
+    return list(heapq.merge(*streams.values(), key=lambda m: m.stamp_ns))
 
 
 def command_kinds(statuses) -> dict[int, str]:

@@ -271,3 +271,16 @@ def test_recorded_run_reads_in_rosbags_and_mcap_ros2(recorded_run, tmp_path):
     assert r.returncode == 0, r.stderr
     m = check_bag_reads_everywhere(cut)
     assert 0 < m < n
+
+
+def test_tick_order_undoes_a_lagging_reader_and_keeps_each_topics_own_order():
+    """A wall-clock bag where the recorder got tick 2's phase before tick 1's IMU: the replay plays tick 1
+    whole first; a mis-stamped message (stamp 1 again, delivered after tick 2) stays after tick 2's."""
+    from biped_bag.replay_compare import SensorMessage, tick_order
+
+    def m(topic, log, stamp):
+        return SensorMessage(topic, log, stamp, b"")
+
+    logged = [m("phase", 1, 1), m("phase", 3, 2), m("imu", 4, 1), m("imu", 5, 2), m("imu", 6, 1)]
+    out = [(x.topic, x.stamp_ns) for x in tick_order(logged)]
+    assert out == [("phase", 1), ("imu", 1), ("phase", 2), ("imu", 2), ("imu", 1)]
