@@ -28,9 +28,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 #: A walk "converged" when its last right-stance section deviation is below this multiple of the tuned
-#: gains' own floor from x* (the sampled loop's O(dt) offset, 1.3e-2 at 1 ms): 2x leaves room for the
-#: slow tail of the transient without counting a walk that still drifts.
-FLOOR_FACTOR = 2.0
+#: gains' own floor from x* (the sampled loop's O(dt) offset, 1.3e-2 at 1 ms): the sampled proof walks'
+#: factor, 2x, here on the mirrored 2-norm of biped-run.
+from biped_core.verification import SAMPLED_FLOOR_FACTOR as FLOOR_FACTOR  # noqa: E402
 
 
 class SwitchingController:
@@ -101,6 +101,9 @@ def parse_gain_sets(items: list[str]) -> dict[str, Path]:
 
 def markdown(out: dict) -> str:
     """The hand-over from each start, one column per pushed gain set: steps walked, final deviation, converged."""
+    sys.path.insert(0, str(REPO / "bench"))
+    from robust_side_by_side import short_reason
+
     labels = list(out["gains"])
     lines = ["Steps walked from the start on the initial gains xi0, handed over to each set at the impact that ends "
              "the step named (the sampled 1 kHz loop of the lockstep graph); **bold**: fell, and why.", "",
@@ -125,19 +128,11 @@ def markdown(out: dict) -> str:
             elif r["status"] == "completed":
                 row.append(f"{r['steps']}, final {r['final_deviation']:.3g}" + (", **converged**" if r["converged"] else ", not converged"))
             else:
-                row.append(f"**{r['steps']}** ({_short(r['reason'])})")
+                row.append(f"**{r['steps']}** ({short_reason(r['reason'])})")
         lines.append(f"| {k[0]} | {n} | {dev} | " + " | ".join(row) + " |")
     m = out["meta"]
     lines.append(f"\nFrom: {m['command']} @ {m['git_commit'][:10]} on {m['host']} ({m['cpus']} cores), {m['wall_s']:.0f} s")
     return "\n".join(lines)
-
-
-def _short(reason: str) -> str:
-    for key, word in (("scuffing", "scuffing"), ("impulse", "landing impulse"), ("stick", "foot would not stick"),
-                      ("lift off", "stance lift-off"), ("pelvis", "pelvis low"), ("no impact", "no impact")):
-        if key in reason:
-            return word
-    return reason[:40]
 
 
 def main(argv=None) -> int:

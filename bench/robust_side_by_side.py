@@ -19,7 +19,7 @@ import sys
 from collections import defaultdict
 
 
-def _short(reason: str) -> str:
+def short_reason(reason: str) -> str:
     r = reason or ""
     for key, short in (("normal force", "lift-off"), ("scuffing", "scuffing"), ("impulse", "foot would not stick"),
                        ("pelvis", "pelvis low"), ("no impact", "no impact")):
@@ -50,10 +50,10 @@ def table(docs: list[dict]) -> str:
             elif len(ws) > 1:
                 ok = sum(w["completed"] for w in ws)
                 row.append(f"{ok}/{len(ws)} walk {steps}; steps " + ", ".join(str(w["steps"]) for w in ws)
-                           + (f" ({', '.join(sorted({_short(w['reason']) for w in ws if not w['completed']}))})" if ok < len(ws) else ""))
+                           + (f" ({', '.join(sorted({short_reason(w['reason']) for w in ws if not w['completed']}))})" if ok < len(ws) else ""))
             else:
                 w = ws[0]
-                row.append(f"{w['steps']}" if w["completed"] else f"**{w['steps']}** ({_short(w['reason'])})")
+                row.append(f"{w['steps']}" if w["completed"] else f"**{w['steps']}** ({short_reason(w['reason'])})")
         out.append("| " + " | ".join(row) + " |")
     def stamp(m):
         where = f" @ {m['git_commit'][:10]} on {m.get('host', '?')}" if m.get("git_commit") else ""

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
+
+from tests.bench_modules import load_bench
 
 import pytest
 
@@ -15,11 +15,7 @@ CONFIG = REPO / "ros2_ws" / "config"
 
 @pytest.fixture(scope="module")
 def ho():
-    spec = importlib.util.spec_from_file_location("bench_handover", REPO / "bench" / "handover.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("handover")
 
 
 def test_bad_gain_sets_are_named(ho):

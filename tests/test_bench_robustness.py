@@ -3,10 +3,11 @@ synthetic section states with a known contraction."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
+
+from tests.bench_modules import load_bench
 
 import numpy as np
 import pytest
@@ -16,11 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def rb():
-    spec = importlib.util.spec_from_file_location("bench_robustness", REPO / "bench" / "robustness.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("robustness")
 
 
 def geometric_states(rho, n, offset=0.0, jitter=0.0, seed=0):
@@ -101,11 +98,7 @@ def test_tables(rb):
 
 @pytest.fixture(scope="module")
 def pr():
-    spec = importlib.util.spec_from_file_location("bench_plot_robustness", REPO / "bench" / "plot_robustness.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("plot_robustness")
 
 
 def test_plot_robustness_names_a_missing_or_foreign_file(pr, tmp_path):

@@ -80,9 +80,11 @@ class Walk:
 def sampled_floor(model: BipedModel, gait: Gait, controller, n_steps: int, period: float) -> float:
     """The sampled loop's own offset from x*: ||x - x*||_inf at the last right-stance section of the
     unperturbed walk of ``n_steps`` at ``period`` s (raises RobotFell if that walk falls)."""
+    if n_steps < 2:
+        raise ValueError(f"the floor needs n_steps >= 2 (one stride back to the right-stance section), got {n_steps}")
     res = simulate_sampled(model, gait.x_star.copy(), controller, n_steps, dt=period)
-    sections = [s.x_plus for s in res.steps if s.index % 2 == 1]
-    return float(np.abs(sections[-1] - gait.x_star).max()) if sections else float(np.abs(res.steps[-1].x_plus - gait.x_star).max())
+    last = [s.x_plus for s in res.steps if s.index % 2 == 1][-1]
+    return float(np.abs(last - gait.x_star).max())
 
 
 def perturbed_state(gait: Gait, component: int | None, amplitude_deg_s: float) -> np.ndarray:
@@ -123,17 +125,9 @@ def walk(
     x0 = perturbed_state(gait, component, amplitude_deg_s)
     d0 = float(np.abs(x0 - gait.x_star).max())
     dev = [d0]
-    if period:
-        if not period > 0 or floor is None or not floor > 0:
-            raise ValueError(f"a sampled walk needs period > 0 s and its floor > 0 (sampled_floor), got period {period!r}, floor {floor!r}")
-
-        def on_step(step):
-            if step.index % 2 == 1:
-                dev.append(float(np.abs(step.x_plus - gait.x_star).max()))
-
-        res = simulate_sampled(model, x0, ctrl, n_steps, dt=period, raise_on_fall=False, progress=on_step)
-        converged = res.status == "completed" and dev[-1] < SAMPLED_FLOOR_FACTOR * floor
-        return Walk(component, float(amplitude_deg_s), res.n_steps, res.status, res.reason, dev, bool(converged))
+    if period and (not period > 0 or floor is None or not floor > 0):
+        raise ValueError(f"a sampled walk needs period > 0 s and its floor > 0 (sampled_floor), got period {period!r}, floor {floor!r}")
+    stop_early = stop_when_converged and not period
 
     class _Done(Exception):
         pass
@@ -141,8 +135,13 @@ def walk(
     def progress(step):
         if step.index % 2 == 1:  # end of left stance: back on the right-stance section
             dev.append(float(np.abs(step.x_plus - gait.x_star).max()))
-            if stop_when_converged and dev[-1] < CONVERGED_RATIO * d0:
+            if stop_early and dev[-1] < CONVERGED_RATIO * d0:
                 raise _Done
+
+    if period:
+        res = simulate_sampled(model, x0, ctrl, n_steps, dt=period, raise_on_fall=False, progress=progress)
+        converged = res.status == "completed" and dev[-1] < SAMPLED_FLOOR_FACTOR * floor
+        return Walk(component, float(amplitude_deg_s), res.n_steps, res.status, res.reason, dev, bool(converged))
 
     try:
         res = simulate(model, x0, ctrl, n_steps, options=SimOptions(rtol=WALK_RTOL, atol=WALK_RTOL),

@@ -423,7 +423,7 @@ def tune_gains_file(args) -> Path:
     choice = getattr(args, "tune_gains", "tuned") or "tuned"
     if choice == "tuned":
         return subject_tuned_gains(args)
-    return Path(GAIN_FILES[choice]) if choice in GAIN_FILES else Path(os.path.abspath(choice))  # the node's cwd may differ
+    return Path(os.path.abspath(gains_file(choice)))  # absolute: the node's cwd may differ
 
 
 def subject_tuned_gains(args) -> Path:

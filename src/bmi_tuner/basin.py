@@ -196,7 +196,7 @@ def run_walk(job: tuple) -> dict:
     t0 = time.perf_counter()
     period = _W.get("period", 0.0)
     w = walk(_W["model"], _W["gait"], _W["xi"][gains], component, amplitude, n_steps=n_steps, k0=k0, k1=k1,
-             stop_when_converged=not period, controller=_W["controllers"][gains], period=period,
+             stop_when_converged=True, controller=_W["controllers"][gains], period=period,
              floor=_W["floor"][gains] if period else None)
     return {"gains": gains, **w.as_dict(), "wall_s": time.perf_counter() - t0}
 

@@ -51,3 +51,5 @@ def test_sampled_walk_converges_to_the_floor_and_a_large_start_does_not(model, g
 def test_a_sampled_walk_needs_its_floor(model, gait, tuned):
     with pytest.raises(ValueError, match="floor"):
         walk(model, gait, None, 0, -2.0, n_steps=2, controller=tuned, period=DT)
+    with pytest.raises(ValueError, match="n_steps >= 2"):  # one step never returns to the right-stance section
+        sampled_floor(model, gait, tuned, 1, DT)
