@@ -42,6 +42,9 @@ nominal decoupling matrices, built on the nominal model):
   ``--imu-filter-tau S`` runs the prosthesis's thigh angles through the complementary filter of
   :mod:`biped_core.estimation` (time constant S) in every sampled condition, for every gain set of the
   run (it is part of the controller, not of the gains; the results file records it).
+  ``--feedback-torque-limit N`` clips each joint's feedback torque of both controllers at +-N N m
+  (:class:`biped_core.controllers.OutputZeroingController`; the feedforward is never clipped), in every
+  condition, for every gain set of the run; the results file records it.
 * ``latency_{1,2,5}ms``: both controllers' commands applied 1, 2, 5 control periods late at 1 kHz
   (``simulate_sampled(latency_ticks=n)``), on top of the zero-order hold.
 * ``prosthesis_latency_{5,10}ms``: only the prosthesis's commands late (its own computer behind a link:
@@ -190,7 +193,7 @@ _W: dict = {}
 
 
 def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML), subject_path=None, gait_path=None,
-                 plant_subject_path=None, imu_filter_tau: float = 0.0):
+                 plant_subject_path=None, imu_filter_tau: float = 0.0, feedback_torque_limit: float = 0.0):
     from biped_core.controllers import orbit_decoupling
     from biped_core.gait import Gait
     from biped_core.model import build_model
@@ -205,6 +208,7 @@ def _init_worker(tuned_path: str, robust_path: str = str(ROBUST_YAML), subject_p
     _W["robust_path"] = robust_path
     _W["plants"] = {}
     _W["imu_filter_tau"] = float(imu_filter_tau)
+    _W["feedback_torque_limit"] = float(feedback_torque_limit)
 
 
 def _gains(name: str):
@@ -285,7 +289,8 @@ def run_walk(job: tuple) -> dict:
     cond = CONDITION_BY_NAME[cname]
     model, gait = _W["model"], _W["gait"]
     h, p = _gains(gname)
-    ctrl = decentralized_controller(model, gait, h, p, decoupling=_W["dec"])  # nominal model: nominal decoupling
+    ctrl = decentralized_controller(model, gait, h, p, decoupling=_W["dec"],  # nominal model: nominal decoupling
+                                    feedback_torque_limit=_W.get("feedback_torque_limit", 0.0))
     tau = _W.get("imu_filter_tau", 0.0)
     if tau and cond.sampled:  # the filter needs one call per control period: sampled conditions only
         ctrl = dataclasses.replace(ctrl, prosthesis=FilteredProsthesis(ctrl.prosthesis, ComplementaryFilter(tau, cond.dt)))
@@ -321,6 +326,7 @@ def run_walk(job: tuple) -> dict:
         "wall_s": wall,
         "sim_time_s": float(res.t[-1]) if res.t.size else 0.0,
         "imu_filter_tau": tau if cond.sampled else 0.0,
+        "feedback_torque_limit": _W.get("feedback_torque_limit", 0.0),
     }
     out.update(section_metrics(states, gait.x_star, cond))
     return out
@@ -499,6 +505,9 @@ def build_parser():
     ap.add_argument("--imu-filter-tau", type=float, default=0.0, metavar="S",
                     help="prosthesis thigh-IMU complementary filter time constant, s (biped_core.estimation; sampled "
                          "conditions only); 0 (default): the raw IMU angles")
+    ap.add_argument("--feedback-torque-limit", type=float, default=0.0, metavar="N_M",
+                    help="clip each joint's feedback torque of both controllers at +-N_M N m (biped_core.controllers."
+                         "OutputZeroingController; every condition); 0 (default): the paper's law")
     ap.add_argument("--subject", help="subject/device YAML the controllers (and, by default, the plant) are built for")
     ap.add_argument("--gait", help="gait .npz (default: the shipped one); must be designed for --subject")
     ap.add_argument("--plant-subject", help="a mismatch test: the PLANT is this subject (the controllers keep --subject's model)")
@@ -530,6 +539,14 @@ def main(argv=None) -> int:
     if not (math.isfinite(args.imu_filter_tau) and 0.0 <= args.imu_filter_tau <= 10.0):
         print(f"robustness: --imu-filter-tau must be in [0, 10] s (0: off), got {args.imu_filter_tau}", file=sys.stderr)
         return 2
+    from biped_core.controllers import check_feedback_torque_limit
+    from biped_core.errors import ParameterError
+
+    try:
+        check_feedback_torque_limit(args.feedback_torque_limit)
+    except ParameterError as exc:
+        print(f"robustness: --feedback-torque-limit: {exc}", file=sys.stderr)
+        return 2
     if args.steps < 2 or args.workers < 1:
         print("robustness: need --steps >= 2 and --workers >= 1", file=sys.stderr)
         return 2
@@ -559,6 +576,8 @@ def main(argv=None) -> int:
                 "amplitude_deg_s": AMPLITUDE_DEG_S, "ground_step_index": GROUND_STEP_INDEX, "walk_rtol": WALK_RTOL,
                 "subject": subject.fingerprint(), "plant_subject": plant_subject.fingerprint(), "gait": args.gait or "shipped",
                 "imu_filter_tau": args.imu_filter_tau}
+    if args.feedback_torque_limit:  # recorded when on, so the results files made before it existed still resume
+        settings["feedback_torque_limit"] = args.feedback_torque_limit
     try:
         results = ResultsFile(args.json, "bench/robustness.py", settings, result_walk_key, resume=args.resume)
     except CampaignError as exc:
@@ -571,7 +590,8 @@ def main(argv=None) -> int:
           f"{len(todo)} to run on {where} {args.workers} processes".replace("  ", " "), flush=True)
     try:
         for i, w in enumerate(run_jobs(todo, run_walk, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                                       initializer=_init_worker, initargs=(args.tuned, args.robust, args.subject, args.gait, args.plant_subject, args.imu_filter_tau), module="robustness"), 1):
+                                       initializer=_init_worker, initargs=(args.tuned, args.robust, args.subject, args.gait, args.plant_subject, args.imu_filter_tau,
+                                                 args.feedback_torque_limit), module="robustness"), 1):
             results.add(w)
             tag = "all 9" if w["component"] is None else f"dq[{w['component']}]"
             print(progress_line(i, len(todo), t0,

@@ -201,3 +201,27 @@ def test_campaign_on_a_local_cluster_killed_and_resumed_equals_one_run(tmp_path)
     sub, _ = _campaign(tmp_path, "subset", "--readings", "c")
     ((key, walk),) = _walks(sub).items()
     assert walk == _walks(full)[key]
+
+
+def test_feedback_torque_limit_is_checked_and_recorded(tmp_path):
+    """``--feedback-torque-limit``: a bad value stops the bench before any walk, naming the flag; a valid one
+    runs every walk's controllers with it and is recorded in the settings and in each walk (one 2-step walk
+    from x*, where the limit is never reached: the walk is the paper's law's)."""
+    import subprocess
+
+    bad = subprocess.run([sys.executable, str(REPO / "bench" / "robustness.py"), "--feedback-torque-limit", "-1",
+                          "--json", str(tmp_path / "bad.json")], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert bad.returncode == 2 and "--feedback-torque-limit: feedback_torque_limit = -1.0 N m must be 0 (off)" in bad.stderr
+    assert not (tmp_path / "bad.json").exists()
+    args = ["--conditions", "nominal", "--gains", "tuned", "--readings", "c", "--steps", "2", "--no-linear"]
+    docs = {}
+    for name, extra in (("limited", ["--feedback-torque-limit", "100"]), ("paper", [])):
+        out = tmp_path / f"{name}.json"
+        r = subprocess.run([sys.executable, str(REPO / "bench" / "robustness.py"), *args, "--json", str(out), *extra],
+                           capture_output=True, text=True, cwd=REPO, timeout=600)
+        assert r.returncode == 0, r.stdout + r.stderr
+        docs[name] = json.loads(out.read_text())
+    (lim,), (paper,) = docs["limited"]["walks"], docs["paper"]["walks"]
+    assert docs["limited"]["meta"]["settings"]["feedback_torque_limit"] == 100.0 and lim["feedback_torque_limit"] == 100.0
+    assert "feedback_torque_limit" not in docs["paper"]["meta"]["settings"] and paper["feedback_torque_limit"] == 0.0
+    assert lim["completed"] and lim["final_deviation"] == paper["final_deviation"]

@@ -56,11 +56,14 @@ def decentralized_controller(
     k1: float = DEFAULT_K1,
     decoupling: OrbitDecoupling | None = None,
     impact_correction: float = 0.0,
+    feedback_torque_limit: float = 0.0,
 ) -> DecentralizedController:
     """The paper's decentralized output-zeroing closed loop for given gains (default xi0).
 
     Pass either the two :class:`LocalGains` or ``xi`` (78,) with ``k0``, ``k1`` and ``impact_correction``
-    (:class:`~biped_core.gains.LocalGains`; the gains carry their own when given).
+    (:class:`~biped_core.gains.LocalGains`; the gains carry their own when given). ``feedback_torque_limit``
+    (N m, 0: off) bounds each joint's feedback torque in both controllers
+    (:class:`~biped_core.controllers.OutputZeroingController`).
     """
     if xi is not None:
         human_gains, prosthesis_gains = gains_from_xi(xi, k0=k0, k1=k1, impact_correction=impact_correction)
@@ -71,6 +74,6 @@ def decentralized_controller(
 
     return DecentralizedController(
         model,
-        OutputZeroingController(HUMAN, human_gains, gait, dec),
-        OutputZeroingController(PROSTHESIS, prosthesis_gains, gait, dec),
+        OutputZeroingController(HUMAN, human_gains, gait, dec, feedback_torque_limit=feedback_torque_limit),
+        OutputZeroingController(PROSTHESIS, prosthesis_gains, gait, dec, feedback_torque_limit=feedback_torque_limit),
     )

@@ -90,6 +90,19 @@ class JointPDController:
 MAX_DECOUPLING_CONDITION = 1e6
 #: Number of theta samples on which invertibility along the orbit is checked.
 N_DECOUPLING_CHECK = 201
+#: N m. Bounds of a non-zero ``feedback_torque_limit`` of :class:`OutputZeroingController` (0 is off). Below
+#: 1 N m the law is the feedforward alone; above 1e4 N m no actuator of a human-sized leg exists.
+FEEDBACK_TORQUE_LIMIT_BOUNDS = (1.0, 1e4)
+
+
+def check_feedback_torque_limit(value) -> float:
+    """``value`` as a float if it is a valid ``feedback_torque_limit`` (0: off, or in
+    :data:`FEEDBACK_TORQUE_LIMIT_BOUNDS`, N m); :class:`ParameterError` naming the bounds otherwise."""
+    lo, hi = FEEDBACK_TORQUE_LIMIT_BOUNDS
+    ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool) and np.isfinite(value)
+    if not ok or not (value == 0 or lo <= value <= hi):
+        raise ParameterError(f"feedback_torque_limit = {value!r} N m must be 0 (off) or a finite number in [{lo:g}, {hi:g}] N m")
+    return float(value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,6 +239,16 @@ class OutputZeroingController:
     linearization is in :func:`biped_core.poincare.jacobian`. Only its own measurement enters: the law
     stays decentralized.
 
+    Feedback torque limit (``feedback_torque_limit`` > 0, N m, an extension beyond the paper): each joint's
+    feedback torque, the j-th entry of D_i^-1 (k0 y + k1 dy), is clipped to +-limit; the feedforward
+    u_i*(theta) is never clipped. On the orbit the feedback is zero, so the orbit stays invariant, and
+    wherever every entry is inside the limit the law is the paper's bit for bit: the stride map equals the
+    unlimited one on a neighbourhood of the fixed point, so its Jacobian, rho and every certificate of the
+    tuner hold unchanged. What it changes is the far field: the output error an early or late landing
+    leaves (k0 = 900 turns 0.05 rad into 45 rad/s^2) is driven back with bounded torque instead of a spike
+    that lifts the stance foot off. It is what a real actuator does, and it uses nothing but the
+    controller's own command: the law stays decentralized.
+
     Parameters
     ----------
     subsystem : Subsystem
@@ -233,6 +256,10 @@ class OutputZeroingController:
     gait : Gait
     decoupling : OrbitDecoupling, optional
         Precomputed Gamma_i splines (share one between controllers; computed if omitted).
+    model : BipedModel, optional
+        The model the decoupling is computed on when ``decoupling`` is omitted (default: today's subject).
+    feedback_torque_limit : float, optional
+        N m, 0 (off, the paper's law; default) or in :data:`FEEDBACK_TORQUE_LIMIT_BOUNDS`.
 
     Raises
     ------
@@ -241,7 +268,9 @@ class OutputZeroingController:
         the orbit for either stance phase.
     """
 
-    def __init__(self, subsystem: Subsystem, gains, gait, decoupling: OrbitDecoupling | None = None, model=None):
+    def __init__(self, subsystem: Subsystem, gains, gait, decoupling: OrbitDecoupling | None = None, model=None,
+                 feedback_torque_limit: float = 0.0):
+        self.feedback_torque_limit = check_feedback_torque_limit(feedback_torque_limit)
         if gains.subsystem != subsystem.name:
             raise ParameterError(f"gains are for the {gains.subsystem} controller, not the {subsystem.name} one")
         self.subsystem = subsystem
@@ -398,7 +427,12 @@ class OutputZeroingController:
         if ff is not None:
             v = v - L @ ff
         D = L @ val[n_err + nu :].reshape(n_err, nu)
-        return val[n_err : n_err + nu] - solve(D, v)  # np.linalg.solve's gufunc, called directly
+        return val[n_err : n_err + nu] - self._limited(solve(D, v))  # np.linalg.solve's gufunc, called directly
+
+    def _limited(self, du: np.ndarray) -> np.ndarray:
+        """The feedback torque du (N m, (nu,)) clipped to +-``feedback_torque_limit`` (unchanged when off)."""
+        lim = self.feedback_torque_limit
+        return du if lim == 0.0 else np.clip(du, -lim, lim)
 
     def _command_by_parts(self, meas, stance, th, dth, e_c=None, de_c=None, ff=None) -> np.ndarray:
         """:meth:`command` with one spline evaluation per orbit function (the reference form); ``e_c``,
@@ -418,7 +452,7 @@ class OutputZeroingController:
         if ff is not None:
             v = v - L @ ff
         D = L @ self.decoupling.gamma(self.subsystem, stance, th)
-        return pf.u_d(th)[self._u_idx] - np.linalg.solve(D, v)
+        return pf.u_d(th)[self._u_idx] - self._limited(np.linalg.solve(D, v))
 
 
 #: rad/s. Below this |dtheta| at the start of a step the impact correction takes v_0 = 0 (de / dtheta

@@ -22,7 +22,13 @@ import numpy as np
 
 import functools
 
-from biped_core.controllers import JointPDController, LocalController, OutputZeroingController, orbit_decoupling
+from biped_core.controllers import (
+    JointPDController,
+    LocalController,
+    OutputZeroingController,
+    check_feedback_torque_limit,
+    orbit_decoupling,
+)
 from biped_core.errors import ParameterError
 from biped_core.gains import LocalGains
 from biped_core.layout import HUMAN, PROSTHESIS, Stance, Subsystem
@@ -63,15 +69,21 @@ class ControllerSettings:
     subject_file : str
         Subject/device YAML (:mod:`biped_core.subject`) of the controller's model; the gait must have been
         designed for it. Default ``""`` (today's subject).
+    feedback_torque_limit : float
+        N m. Each joint's feedback torque is clipped at +-this (0: off, the paper's law; default);
+        see :class:`biped_core.controllers.OutputZeroingController`. A property of the device, not of
+        the gains: it stays the same across gain changes.
     """
 
     control_period: float = 1e-3
     gait_file: str = ""
     subject_file: str = ""
+    feedback_torque_limit: float = 0.0
 
     def __post_init__(self):
         if not (np.isfinite(self.control_period) and self.control_period > 0):
             raise ParameterError(f"control_period = {self.control_period!r} s must be a finite number > 0")
+        object.__setattr__(self, "feedback_torque_limit", check_feedback_torque_limit(self.feedback_torque_limit))
 
 
 def make_controller(subsystem: Subsystem, gains: LocalGains, settings: ControllerSettings) -> LocalController:
@@ -99,7 +111,7 @@ def make_controller(subsystem: Subsystem, gains: LocalGains, settings: Controlle
     if gains.subsystem != subsystem.name:
         raise ParameterError(f"gains are for the {gains.subsystem} controller, not the {subsystem.name} one")
     gait, decoupling = orbit_data(settings.gait_file, settings.subject_file)
-    return OutputZeroingController(subsystem, gains, gait, decoupling)
+    return OutputZeroingController(subsystem, gains, gait, decoupling, feedback_torque_limit=settings.feedback_torque_limit)
 
 
 @functools.lru_cache(maxsize=4)

@@ -64,6 +64,7 @@ import numpy as np
 from rclpy.node import Node
 
 from biped_core import controller_shell as shell
+from biped_core.controllers import FEEDBACK_TORQUE_LIMIT_BOUNDS
 from biped_core.errors import ParameterError
 from biped_core.estimation import MAX_TAU as MAX_IMU_FILTER_TAU
 from biped_core.gains import initial_gains
@@ -131,6 +132,8 @@ PARAMETERS = (
     ParamSpec("best_effort_inputs", "bool", False,
               doc="subscribe to the sensor topics best effort: a lost message is skipped, not retransmitted (realtime runs over a lossy link)"),  # fmt: skip
     ParamSpec("gains_locked", "bool", False, doc="reject every gain change (the gains stay those of the start)"),
+    ParamSpec("feedback_torque_limit", "double", 0.0, "N m", (0.0, FEEDBACK_TORQUE_LIMIT_BOUNDS[1]),
+              doc="clip each joint's feedback torque at +-this, the feedforward never (biped_core.controllers.OutputZeroingController; 0: off, else >= 1)"),  # fmt: skip
 )
 #: The prosthesis controller's own parameters (it alone reads IMUs), read-only like :data:`PARAMETERS`.
 PROSTHESIS_PARAMETERS = (
@@ -192,8 +195,11 @@ class LocalControllerNode(Node):
         self.diagnostics_period, self.gains_locked = values["diagnostics_period"], values["gains_locked"]
         try:
             self.settings = ControllerSettings(control_period=values["control_period"], gait_file=values["gait_file"],
-                                               subject_file=values["subject_file"])
+                                               subject_file=values["subject_file"],
+                                               feedback_torque_limit=values["feedback_torque_limit"])
             self._period_ns = period_ns(self.settings.control_period)
+        except ParameterError as err:  # the message names the parameter
+            raise ParameterError(f"{name}: {err}") from None
         except ValueError as err:
             raise ParameterError(f"control_period: {err}") from None
         check = validate or (lambda gains: validate_gains(subsystem, gains, self.settings))

@@ -276,6 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--imu-filter-tau", type=float, default=0.0, metavar="S",
                    help="the prosthesis filters its thigh-IMU angles with this time constant, s (its imu_filter_tau "
                    "parameter; default 0: the raw angles)")
+    p.add_argument("--feedback-torque-limit", type=float, default=0.0, metavar="N_M",
+                   help="both controllers clip each joint's feedback torque at +-N_M N m, the feedforward never (their "
+                   "feedback_torque_limit parameter; default 0: the paper's law)")
     p.add_argument("--subject", metavar="FILE",
                    help="subject/device YAML (ros2_ws/subjects/): the simulator, both controllers and the tuner use its model; "
                    "the gait defaults to FILE's sibling STEM.gait.npz and '--gains tuned' to ros2_ws/config/tuned_NAME.yaml")
@@ -484,6 +487,8 @@ def node_commands(args, summary_path: str, wait_for: list[str], params_file: str
             ros += ["-p", "best_effort_inputs:=true"]
         if name == PROSTHESIS_NODE and getattr(args, "imu_filter_tau", 0.0):
             ros += ["-p", f"imu_filter_tau:={float(args.imu_filter_tau)!r}"]
+        if getattr(args, "feedback_torque_limit", 0.0):
+            ros += ["-p", f"feedback_torque_limit:={float(args.feedback_torque_limit)!r}"]
         out.append((name, [py, "-m", NODE_MODULES[name], *ros]))
     sim_args = [
         "--ros-args",
@@ -520,6 +525,12 @@ def check_arguments(args) -> None:
     tau = getattr(args, "imu_filter_tau", 0.0)
     if not (math.isfinite(tau) and 0.0 <= tau <= 10.0):
         raise ValueError(f"--imu-filter-tau must be in [0, 10] s (0: off), got {tau}")
+    from biped_core.controllers import check_feedback_torque_limit
+
+    try:
+        check_feedback_torque_limit(getattr(args, "feedback_torque_limit", 0.0))
+    except ValueError as err:
+        raise ValueError(f"--feedback-torque-limit: {err}") from None
     noise = getattr(args, "imu_noise", None)
     if noise and not all(math.isfinite(v) and 0.0 <= v for v in noise):
         raise ValueError(f"--imu-noise DEG DEG_S must be two finite numbers >= 0, got {noise}")

@@ -166,7 +166,8 @@ _W: dict = {}
 
 
 def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: float, k1: float,
-                impact_correction: float = 0.0, period: float = 0.0, n_steps: int = 50) -> None:
+                impact_correction: float = 0.0, period: float = 0.0, n_steps: int = 50,
+                feedback_torque_limit: float = 0.0) -> None:
     """Once per worker process: the model, the gait and a controller per gain set (``xis``: label -> list of xi);
     for the sampled loop (``period`` > 0) also each set's floor (:func:`biped_core.verification.sampled_floor`)."""
     from biped_core.closed_loop import decentralized_controller
@@ -177,7 +178,8 @@ def init_worker(subject_path: str | None, gait_path: str | None, xis: dict, k0: 
     _W["model"] = model = build_model(subject_or_default(subject_path))
     _W["gait"] = gait = Gait.load(gait_path)
     _W["xi"] = {label: np.asarray(x, dtype=float) for label, x in xis.items()}
-    _W["controllers"] = {label: decentralized_controller(model, gait, xi=x, k0=k0, k1=k1, impact_correction=impact_correction)
+    _W["controllers"] = {label: decentralized_controller(model, gait, xi=x, k0=k0, k1=k1, impact_correction=impact_correction,
+                                                         feedback_torque_limit=feedback_torque_limit)
                          for label, x in _W["xi"].items()}
     _W["k"] = (k0, k1)
     _W["period"] = float(period)
@@ -205,9 +207,10 @@ def run_walk(job: tuple) -> dict:
 
 
 def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, k1: float, impact_correction: float = 0.0,
-                period: float = 0.0) -> dict:
+                period: float = 0.0, feedback_torque_limit: float = 0.0) -> dict:
     """What makes a walk the same walk (a resumed file must match): steps, gait and subject, gains, k0, k1
-    (and the impact correction and the sampled loop's period when on: earlier files keep their settings)."""
+    (and the impact correction, the sampled loop's period and the feedback torque limit when on: earlier files
+    keep their settings)."""
     from biped_core.gait import default_gait_path
 
     gait = Path(gait_path) if gait_path is not None else default_gait_path()
@@ -220,6 +223,7 @@ def settings_of(xis: dict, *, n_steps: int, gait_path, subject_path, k0: float, 
         "k1": float(k1),
         **({"impact_correction": float(impact_correction)} if impact_correction else {}),
         **({"period_s": float(period)} if period else {}),
+        **({"feedback_torque_limit": float(feedback_torque_limit)} if feedback_torque_limit else {}),
     }
 
 
@@ -236,6 +240,7 @@ def run_basins(
     k1: float = DEFAULT_K1,
     impact_correction: float = 0.0,
     period: float = 0.0,
+    feedback_torque_limit: float = 0.0,
     executor: str = "process",
     workers: int = 2,
     scheduler: str | None = None,
@@ -263,6 +268,11 @@ def run_basins(
         Output gains, 1/s^2 and 1/s.
     impact_correction : float
         ``LocalGains.impact_correction`` of the walks' controllers (0: the paper's law).
+    period : float
+        s. 0: continuous control; > 0: the sampled loop at this period.
+    feedback_torque_limit : float
+        N m. Both controllers clip each joint's feedback torque at +-this (0: off;
+        :class:`biped_core.controllers.OutputZeroingController`).
     executor, workers, scheduler :
         :class:`biped_core.campaign.JobRunner`.
     progress : callable or None
@@ -310,10 +320,12 @@ def run_basins(
 
     initargs = (None if subject_path is None else str(subject_path), None if gait_path is None else str(gait_path),
                 {label: [float(v) for v in np.asarray(x, dtype=float)] for label, x in xis.items()}, float(k0), float(k1))
-    if impact_correction or period:
+    if impact_correction or period or feedback_torque_limit:
         initargs = (*initargs, float(impact_correction))
-    if period:
+    if period or feedback_torque_limit:
         initargs = (*initargs, float(period), int(n_steps))
+    if feedback_torque_limit:
+        initargs = (*initargs, float(feedback_torque_limit))
     if job is None:
         job, initializer = run_walk, init_worker
     runner = JobRunner(job, executor=executor, workers=workers, scheduler=scheduler, initializer=initializer,
@@ -427,6 +439,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="walk the sampled loop of the ROS graph at this control period, s (e.g. 0.001; default 0: "
                          "continuous control). A sampled walk converges when it ends below "
                          "verification.SAMPLED_FLOOR_FACTOR times the floor of its unperturbed walk")
+    ap.add_argument("--feedback-torque-limit", type=float, default=0.0, metavar="N_M",
+                    help="both controllers clip each joint's feedback torque at +-N_M N m (0, default: the paper's law)")
     ap.add_argument("--k0", type=float, default=DEFAULT_K0, help=f"proportional output gain, 1/s^2 ({DEFAULT_K0:g})")
     ap.add_argument("--k1", type=float, default=DEFAULT_K1, help=f"derivative output gain, 1/s ({DEFAULT_K1:g})")
     ap.add_argument("--gait", type=Path, default=None, help="gait .npz (default: the shipped one)")
@@ -454,14 +468,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                  for name in xis for r in args.readings]
         if not (args.period == 0 or 0 < args.period <= 0.02):
             raise BasinError(f"--period must be 0 (continuous) or in (0, 0.02] s, got {args.period}")
+        from biped_core.controllers import check_feedback_torque_limit
+
+        try:
+            check_feedback_torque_limit(args.feedback_torque_limit)
+        except ValueError as exc:
+            raise BasinError(f"--feedback-torque-limit: {exc}") from None
         settings = settings_of(xis, n_steps=args.steps, gait_path=args.gait, subject_path=args.subject, k0=args.k0, k1=args.k1,
-                               impact_correction=beta, period=args.period)
+                               impact_correction=beta, period=args.period, feedback_torque_limit=args.feedback_torque_limit)
         results = ResultsFile(args.json, TOOL, settings, result_key, resume=args.resume)
         print(f"basin: {len(specs)} bisection(s) ({', '.join(s.name for s in specs)}), {len(results.results)} walks already in "
               f"{args.json}", flush=True)
         basins = run_basins(specs, xis, results, components=args.components, n_steps=args.steps, gait_path=args.gait,
                             subject_path=args.subject, k0=args.k0, k1=args.k1, impact_correction=beta, period=args.period,
-                            executor=args.executor, workers=args.workers,
+                            feedback_torque_limit=args.feedback_torque_limit, executor=args.executor, workers=args.workers,
                             provenance={"command": " ".join(["python", "-m", TOOL, *(sys.argv[1:] if argv is None else argv)])},
                             scheduler=args.scheduler, progress=lambda line: print(line, flush=True))
     except (BasinError, CampaignError, OSError) as exc:

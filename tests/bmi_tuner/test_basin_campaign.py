@@ -239,3 +239,22 @@ def test_gains_file_gives_its_xi_gains_and_correction(tmp_path):
         gains_from_file(odd)
     with pytest.raises(BasinError, match="no_such"):
         gains_from_file(tmp_path / "no_such.yaml")
+
+
+def test_the_feedback_torque_limit_reaches_the_walks_and_the_settings(tmp_path):
+    """``--feedback-torque-limit``: a bad value is refused before any walk, naming the flag; a valid one is
+    part of the campaign's settings (so a resume with another limit is refused) and of every worker's
+    controllers; without it the settings are those of the files made before it existed."""
+    from bmi_tuner import basin
+
+    r = subprocess.run([sys.executable, "-m", "bmi_tuner.basin", *REAL, "--json", str(tmp_path / "b.json"),
+                        "--feedback-torque-limit", "0.5"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 2 and "--feedback-torque-limit: feedback_torque_limit = 0.5 N m must be 0 (off)" in r.stderr
+    assert not (tmp_path / "b.json").exists()
+    xis = {"tuned": np.load(REPO / "ros2_ws" / "config" / "tuned.xi.npy")}
+    common = dict(n_steps=50, gait_path=None, subject_path=None, k0=900.0, k1=60.0)
+    assert "feedback_torque_limit" not in basin.settings_of(xis, **common)
+    assert basin.settings_of(xis, **common, feedback_torque_limit=100.0)["feedback_torque_limit"] == 100.0
+    basin.init_worker(None, None, {k: list(v) for k, v in xis.items()}, 900.0, 60.0, 0.0, 0.0, 50, 100.0)
+    ctrl = basin._W["controllers"]["tuned"]
+    assert ctrl.human.feedback_torque_limit == ctrl.prosthesis.feedback_torque_limit == 100.0

@@ -347,6 +347,9 @@ def test_a_repeating_fault_is_reported_at_the_diagnostics_rate_with_growing_coun
         (["-p", "safe_damping:=5"], "parameter 'safe_damping' of human_controller"),
         (["-p", "use_sim_time:=true"], "use_sim_time must be false"),
         (["-p", "gait_file:=/no/such/gait.npz", "-p", "control_period:=0.0"], "control_period"),
+        # inside the descriptor's range [0, 1e4] but below the smallest non-zero limit: the core's check
+        (["-p", "feedback_torque_limit:=0.5"], "human_controller: feedback_torque_limit = 0.5 N m must be 0 .off."),
+        (["-p", "feedback_torque_limit:=-3.0"], "feedback_torque_limit out of range"),
     ],
 )
 def test_bad_node_settings_are_typed_errors(ros_context, args, message):

@@ -277,6 +277,7 @@ def test_realtime_pacing_never_runs_ahead_of_the_real_time_factor(realtime_run):
         (["--best-effort"], "--best-effort needs --mode realtime"),
         (["--imu-filter-tau", "-0.1"], "--imu-filter-tau must be in [0, 10] s (0: off), got -0.1"),
         (["--imu-noise", "2", "nan"], "--imu-noise DEG DEG_S must be two finite numbers >= 0"),
+        (["--feedback-torque-limit", "0.5"], "--feedback-torque-limit: feedback_torque_limit = 0.5 N m must be 0 (off)"),
     ],
 )
 def test_bad_flags_fail_before_starting_anything(ros_env, args, message):

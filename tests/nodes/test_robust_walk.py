@@ -82,3 +82,32 @@ def test_gains_with_the_impact_correction_walk_in_the_graph_as_offline(ros_env, 
     x0[NQ + COORDINATE_NAMES.index("torso_roll")] += np.deg2rad(-2.0)
     raw = simulate_sampled(model, x0, sampled_controller(model, *controllers_for((h, p))), STEPS, dt=s.control_period)
     assert np.abs(s.impact_states - raw.impact_states).max() > 100 * TOL
+
+
+@pytest.mark.slow  # a fourth graph launch, like the ones above
+def test_the_feedback_torque_limit_runs_in_the_graph_as_offline(ros_env, tmp_path, model):
+    """``--feedback-torque-limit 20``: both controller nodes clip each joint's feedback torque at 20 N m (their
+    read-only ``feedback_torque_limit``) and the lockstep run from the paper's perturbation equals the offline
+    sampled simulation with the same limit (to TOL); the unlimited offline run is farther away than 100 TOL
+    (at 20 N m the limit is reached in the first step after the perturbation)."""
+    from biped_core.layout import COORDINATE_NAMES, NQ
+    from biped_core.simulate import simulate_sampled
+    from biped_ros.controller_factory import ControllerSettings
+
+    from .offline import controllers_for, sampled_controller
+    from .test_tuned_walk import STEPS, TOL, TUNED
+
+    proc, s = biped_run(ros_env, tmp_path, "--feedback-torque-limit", "20")
+    assert s.status == "completed" and s.steps_walked == STEPS
+    x0 = np.asarray(s.initial_state).copy()
+    x0[NQ + COORDINATE_NAMES.index("torso_roll")] += np.deg2rad(-2.0)
+    gains = load_gains_yaml(TUNED)
+    runs = {}
+    for lim in (20.0, 0.0):
+        human, prosthesis = controllers_for(gains, ControllerSettings(control_period=s.control_period, feedback_torque_limit=lim))
+        runs[lim] = simulate_sampled(model, x0, sampled_controller(model, human, prosthesis), STEPS, dt=s.control_period)
+    err = np.abs(s.impact_states - runs[20.0].impact_states).max()
+    gap = np.abs(s.impact_states - runs[0.0].impact_states).max()
+    print(f"\nfeedback torque limit 20 N m, {STEPS} steps: |ros - offline limited| = {err:.3g}, |ros - offline unlimited| = {gap:.3g}")
+    assert err <= TOL
+    assert gap > 100 * TOL
