@@ -14,7 +14,15 @@ Faults
   is *rejected* (``on_reject(topic, stamp_ns, reason)``; the reason does not contain the stamps, so a
   repeating problem reads the same). The topic holds the fault until it delivers a valid message again.
 * **Stale topics.** A topic that delivered nothing for more than ``input_timeout`` wall seconds
-  (counted from the first message on any topic) is *stale*.
+  (counted from the first message on any topic) is *stale*. A *pause* does not count: when the stream
+  resumes after a time in which every tick had been answered and no topic delivered, that time is taken
+  off every topic's silence. In lockstep the simulator pauses whenever the other controller is slow
+  (a stall of it over ``input_timeout`` silenced every input of this one); the first messages of the next
+  tick then find their topics fresh, and a topic of that tick that comes a little late is waited for, not
+  declared stale. A pause this controller caused (a pending tick waiting for a dead sensor) is not
+  taken off, so a dead sensor is stale after ``input_timeout`` once and every later tick without it is
+  answered after :data:`FAULT_GRACE`; and an ongoing silence counts in full, so a source that stops is
+  stale after ``input_timeout`` as before.
 * A pending tick that lacks only topics holding a fault or stale, and has waited :data:`FAULT_GRACE`
   wall seconds (the valid message may still be on its way), is answered as a *faulted tick*: in
   lockstep this is what lets a controller answer a tick with a mis-stamped message, or with a dead
@@ -23,7 +31,8 @@ Faults
   quaternion): the tick is answered with the safe command, status WARN naming the topic and problem.
 * **Controller failure** (``command`` raises or returns non-finite torques): safe command, ERROR.
 * **Stale input**: ERROR naming the silent topics (WARN "inputs ended" when they are silent because
-  their pinned publisher left the graph: the simulator stopped at the end of a run); when every topic is silent the safe command is
+  their pinned publisher left the graph: the simulator stopped at the end of a run); when every topic is
+  silent and no tick was answered for ``input_timeout`` either, the safe command is
   published at once and again every ``diagnostics_period``, stamped with the sim time extrapolated from
   the last tick (last stamp + elapsed wall time, in whole periods). The shell recovers by itself.
 
@@ -106,6 +115,7 @@ class StampCollector:
         self._held: dict[str, str] = {}  # topic -> reason of its last rejected message
         self._last_arrival: dict[str, float] = {}
         self._armed_at: float | None = None
+        self._idle_since: float | None = None  # wall s at which the last pending tick was answered (None: one is pending)
         self.stale_faults: set[str] = set()
 
     @property
@@ -130,6 +140,8 @@ class StampCollector:
         now = self._clock()
         if self._armed_at is None:
             self._armed_at = now
+        elif self._idle_since is not None and not self._pending:
+            self._forgive_pause(now)
         self._last_arrival[name] = now
         reason = None
         if self.last_complete is not None and ns <= self.last_complete:
@@ -151,24 +163,37 @@ class StampCollector:
             self._created[ns] = now
         slot[name] = msg
         if len(slot) == len(self._names):
-            self._complete(ns, None)
+            self._complete(ns, None, now)
         else:
             if len(self._pending) > self._max_pending:
                 self._discard(min(self._pending))
                 self.dropped += 1
             self.poll(now)
 
+    def _forgive_pause(self, now: float) -> None:
+        """The stream resumes after a pause: every tick had been answered and no topic delivered since
+        ``max(last arrival, idle since)``; take that time off every topic's silence (module docstring)."""
+        last = max(self._last_arrival.values(), default=self._armed_at)
+        pause = now - max(last, self._idle_since)
+        if pause > 0:
+            self._armed_at += pause
+            for n in self._last_arrival:
+                self._last_arrival[n] += pause
+        self._idle_since = None
+
     def _discard(self, ns: int) -> dict:
         self._created.pop(ns, None)
         return self._pending.pop(ns)
 
-    def _complete(self, ns: int, faults: dict | None) -> None:
+    def _complete(self, ns: int, faults: dict | None, now: float) -> None:
         slot = self._discard(ns)
         older = [k for k in self._pending if k < ns]
         for k in older:
             self._discard(k)
         self.dropped += len(older)
         self.last_complete = ns
+        if not self._pending:
+            self._idle_since = now
         if faults:
             for name in faults:
                 self._held.pop(name, None)
@@ -199,7 +224,7 @@ class StampCollector:
             else:
                 faults[n] = f"no message for more than {self._timeout:g} s (stale)"
                 self.stale_faults.add(n)
-        self._complete(ns, faults)
+        self._complete(ns, faults, now)
 
 
 class ControllerShell:
@@ -440,7 +465,11 @@ class ControllerShell:
         if not stale:
             self._stale = {}
             return
-        every = len(stale) == len(self.sync.topic_names)
+        # every topic silent and no tick answered for as long: the inputs have stopped (hold the safe
+        # command). A tick answered within input_timeout means they flow: in lockstep every topic is silent
+        # while this controller waits for a dead sensor, and the next tick is on its way.
+        answered_recently = self._last_tick_wall is not None and now - self._last_tick_wall <= self.input_timeout
+        every = len(stale) == len(self.sync.topic_names) and not answered_recently
         entering, changed = not self._stale, set(stale) != set(self._stale)
         self._stale = stale
         if entering:

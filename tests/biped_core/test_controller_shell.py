@@ -160,3 +160,77 @@ def test_inputs_silent_because_their_publisher_left_are_an_end_not_a_stale_fault
     sh.watchdog()
     assert sent[-1][2] == cs.STALE and sh.stale_events == 0 and sh.inputs_ended == 1
     assert status[-1][0] == cs.WARN and "inputs ended: the publisher of /joints, /phase left the graph" in status[-1][1]
+
+
+def test_a_pause_of_the_stream_is_not_a_stale_topic(rig):
+    """Lockstep: the simulator pauses while the other controller is slow. Tick 0 answered, 0.8 s of silence
+    on every topic (> input_timeout 0.5 s: the watchdog holds the safe command meanwhile), then tick 1 with
+    its phase 3 FAULT_GRACE after its joints: the pause is taken off the silence, so the phase is waited
+    for and tick 1 is answered by the law, not faulted as stale."""
+    sh, clock, sent, status, _ = rig
+    tick(sh, 0)
+    clock.t += 0.8
+    sh.watchdog()
+    assert sent[-1][2] == cs.STALE  # during the pause: the safe command, as before
+    sh.sync.add("/joints", PERIOD_NS, {"dq": [1.0, 2.0, 3.0]})
+    for _ in range(3):
+        clock.t += cs.FAULT_GRACE
+        sh.watchdog()
+    assert sent[-1][2] == cs.STALE and sh.safe_ticks == 0  # tick 1 is still waited for
+    sh.sync.add("/phase", PERIOD_NS, {"theta": 0.5})
+    assert sent[-1][1:] == (PERIOD_NS, cs.LAW) and sh.safe_ticks == 0
+    sh.watchdog()
+    assert status[-1][0] == cs.OK
+
+
+def test_without_the_pause_rule_the_same_late_phase_would_be_stale(rig):
+    """The negative control of the test above: the same late phase after the same 0.8 s, but with tick 1's
+    joints arriving while tick 0 is still pending (so the stream never paused with every tick answered):
+    the phase topic has been silent for over input_timeout, and the tick is answered as faulted."""
+    sh, clock, sent, status, _ = rig
+    sh.sync.add("/joints", 0, {"dq": [1.0, 2.0, 3.0]})  # tick 0 lacks its phase: pending, never answered
+    clock.t += 0.8
+    sh.sync.add("/joints", PERIOD_NS, {"dq": [1.0, 2.0, 3.0]})
+    clock.t += 2 * cs.FAULT_GRACE
+    sh.watchdog()
+    assert sent[-1][1:] == (PERIOD_NS, cs.SAFE) and sh.sync.stale_faults == set()
+    assert any(lv == cs.ERROR and "/phase: no message for more than 0.5 s (stale)" in msg for lv, msg, _ in status)
+
+
+def test_a_dead_sensor_in_lockstep_waits_input_timeout_once_then_only_the_grace(rig):
+    """Lockstep with a dead phase topic: each tick is sent only after the last one was answered. The first
+    tick without it is answered (safe, stale) after input_timeout; the waits this controller caused are not
+    pauses, so every later tick without it is answered after FAULT_GRACE, and the stale state stays."""
+    sh, clock, sent, status, _ = rig
+    tick(sh, 0)
+    clock.t += 1e-3
+    sh.sync.add("/joints", PERIOD_NS, {"dq": [1.0, 2.0, 3.0]})  # the phase never comes again
+    waits = []
+    for k in range(1, 5):
+        if k > 1:
+            clock.t += 1e-3  # the simulator sends the next tick right after the answer
+            sh.sync.add("/joints", k * PERIOD_NS, {"dq": [1.0, 2.0, 3.0]})
+        start = clock.t
+        while (k * PERIOD_NS, cs.SAFE) not in [c[1:] for c in sent]:
+            assert clock.t - start < 1.0, f"tick {k} never answered"
+            clock.t += 0.005
+            sh.watchdog()
+        waits.append(clock.t - start)
+    assert 0.49 <= waits[0] <= 0.51  # input_timeout, to the 5 ms steps of the loop
+    assert all(w <= cs.FAULT_GRACE + 0.005 for w in waits[1:]), waits
+    assert status[-1][0] == cs.ERROR and "/phase" in status[-1][1]
+    # every topic was silent while the first tick waited, but ticks were being answered: no stale hold
+    assert [c[2] for c in sent[1:]] == [cs.SAFE] * 4
+
+
+def test_a_source_that_stops_is_stale_after_input_timeout(rig):
+    """An ongoing silence counts in full: the simulator stops for good after tick 0; after input_timeout
+    every topic is stale and the safe command is held (the pause rule only acts when messages resume)."""
+    sh, clock, sent, status, _ = rig
+    tick(sh, 0)
+    clock.t += 0.4
+    sh.watchdog()
+    assert sh.sync.stale_topics() == {}
+    clock.t += 0.2
+    sh.watchdog()
+    assert set(sh.sync.stale_topics()) == set(TOPICS) and sent[-1][2] == cs.STALE

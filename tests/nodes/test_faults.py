@@ -287,16 +287,16 @@ def test_stale_inputs_hold_the_safe_command_and_recover(ros_context):
 
 
 def test_a_silent_topic_makes_the_ticks_safe_until_it_comes_back(ros_context):
-    """Lockstep with one dead sensor topic: once it is stale, every tick is answered at once with the
-    safe command (the run goes on instead of the simulator timing out)."""
+    """Lockstep with one dead sensor topic: the first tick without it waits input_timeout (this controller's
+    own wait: not a pause of the stream, so it counts), then every tick is answered after the fault grace
+    with the safe command (the run goes on instead of the simulator timing out)."""
     from biped_ros.topics import IMU_LEFT_THIGH
 
     clock = FakeClock()
     rig = make_rig(ros_context, PROSTHESIS, clock=clock)
     try:
         assert rig.tick(Stance.RIGHT) is not None
-        clock.t += 0.6
-        for _ in range(3):
+        for i in range(3):
             msgs = rig.messages(Stance.RIGHT)
             del msgs[IMU_LEFT_THIGH.name]
             stamp = rig.tick_ns
@@ -304,8 +304,8 @@ def test_a_silent_topic_makes_the_ticks_safe_until_it_comes_back(ros_context):
                 rig.pubs[name].publish(m)
             rig.tick_ns += MS
             rig.spin(0.05)
-            assert stamp not in rig.commands  # the tick waits FAULT_GRACE for the missing topic ...
-            clock.t += 0.03
+            assert stamp not in rig.commands  # the tick waits for the missing topic ...
+            clock.t += 0.6 if i == 0 else 0.03  # ... input_timeout until it is stale, then FAULT_GRACE
             assert spin_until(rig.executor, lambda: stamp in rig.commands, TIMEOUT)  # ... then is answered
             assert rig.kind(stamp) == "safe"
             np.testing.assert_array_equal(rig.commands[stamp], expected_safe(rig, np.linspace(-1.0, 1.0, 3)))

@@ -119,13 +119,21 @@ def test_duplicates_of_a_pending_tick_are_rejected(faulty):
 
 
 def test_a_stale_topic_lets_ticks_complete_without_it(faulty):
+    """Every topic silent for 0.6 s after an answered tick (a pause: in lockstep, the other controller was
+    slow), then the phase is back and the joint states are not: the pause is not silence, so the joint
+    states are waited for, and only once they have been silent for input_timeout since the stream resumed
+    is tick 2 answered without them."""
     sync, js, ph, clock, log, grace = faulty
     js(Msg(1)), ph(Msg(1))
     clock.t += 0.6
     assert sync.stale_topics() == {HUMAN_JOINT_STATES.name: pytest.approx(0.6), GAIT_PHASE.name: pytest.approx(0.6)}
     ph(Msg(2))  # the phase is back, the joint states are not
-    assert sync.stale_topics() == {HUMAN_JOINT_STATES.name: pytest.approx(0.6)}
+    assert sync.stale_topics() == {}
     clock.t += grace
+    sync.poll()
+    assert log[-1] == ("tick", 1)  # still waiting for the joint states
+    clock.t += 0.5
+    assert sync.stale_topics()[HUMAN_JOINT_STATES.name] == pytest.approx(0.5 + grace)
     sync.poll()
     kind, ns, present, faults, stale = log[-1]
     assert (kind, ns, present) == ("faulted", 2, [GAIT_PHASE.name]) and stale == {HUMAN_JOINT_STATES.name}
