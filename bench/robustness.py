@@ -177,7 +177,7 @@ SWEEP_CONDITIONS = [
     # all walk in reading (c)).
     *(Condition(f"prosthesis_mass_{p:+d}", f"prosthesis mass {p:+d} %", prosthesis_mass_scale=1 + p / 100) for p in (30, -30, 40, -40)),
     *(Condition(f"human_mass_{p:+d}", f"human mass {p:+d} %", human_mass_scale=1 + p / 100) for p in (20, -20, 30, -30)),
-    *(Condition(f"ground_{m:+d}mm", f"ground step {m:+d} mm", ground_height_m=m / 1000) for m in (12, -12, 15, -15)),
+    *(Condition(f"ground_{m:+d}mm", f"ground step {m:+d} mm", ground_height_m=m / 1000) for m in (12, -12, 15, -15, 17, 19, -25)),
     Condition("imu_noise_1", "IMU noise 1 deg, 1 deg/s", sampled=True, imu_angle_deg=1.0, imu_rate_deg_s=1.0),
     Condition("latency_10ms", "latency 10 ms (both)", sampled=True, latency_ticks=10),
     Condition("prosthesis_latency_20ms", "latency 20 ms (prosthesis only)", sampled=True, prosthesis_delay_ticks=20),

@@ -206,8 +206,9 @@ def reduced_dynamics(model: BipedModel, ws: Workspace, q: np.ndarray, dq: np.nda
     return T.T @ M_pin @ T, T.T @ h_pin
 
 
-def total_energy(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stance) -> float:
-    """Kinetic + potential energy (J) of the robot standing on ``stance`` foot at height 0."""
+def energies(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stance) -> tuple[float, float]:
+    """(kinetic, potential) energy (J) of the robot standing on ``stance`` foot at height 0 (Pinocchio's
+    ``computeKineticEnergy`` / ``computePotentialEnergy`` on the floating-base state of x)."""
     x = check_vector("state x", x, NX)
     pm, data = model.pin_model, ws.data
     qp = pin_q(x[:NQ])
@@ -216,4 +217,9 @@ def total_energy(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stance
     qp[:3] = -data.oMf[model.foot_frame[stance]].translation  # put the stance foot at the origin
     ke = pin.computeKineticEnergy(pm, data, qp, v)
     pe = pin.computePotentialEnergy(pm, data, qp)
-    return float(ke + pe)
+    return float(ke), float(pe)
+
+
+def total_energy(model: BipedModel, ws: Workspace, x: np.ndarray, stance: Stance) -> float:
+    """Kinetic + potential energy (J) of the robot standing on ``stance`` foot at height 0."""
+    return float(sum(energies(model, ws, x, stance)))

@@ -38,6 +38,13 @@ class GaitCheck:
     max_abs_torque_nm : float
     min_swing_clearance_m : float
         Lowest swing-foot height between 15 % and 85 % of each step.
+    min_kinetic_energy_j : float
+        J. The smallest kinetic energy of the whole robot along the orbit (at mid-stance, where the
+        centre of mass is highest and slowest).
+    step_up_energy_height_m : float
+        m. ``min_kinetic_energy_j / (m g)``: the ground step up whose potential energy m g h equals that
+        smallest kinetic energy. A scale, not a bound (the joints do work within a step): a step up
+        higher than this needs the actuators to add energy that the fixed orbit does not plan for.
     """
 
     n_states: int
@@ -52,6 +59,8 @@ class GaitCheck:
     step_widths_m: list
     max_abs_torque_nm: float
     min_swing_clearance_m: float
+    min_kinetic_energy_j: float
+    step_up_energy_height_m: float
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -63,6 +72,7 @@ def check_gait(model: BipedModel, gait: Gait, controller=None) -> GaitCheck:
     The controller (default: :func:`~biped_core.closed_loop.decentralized_controller` with xi0) vanishes
     on the orbit, so a periodic orbit is reproduced up to integration and interpolation error.
     """
+    from .dynamics import energies
     from .kinematics import swing_height
 
     ctrl = controller or decentralized_controller(model, gait)
@@ -79,6 +89,7 @@ def check_gait(model: BipedModel, gait: Gait, controller=None) -> GaitCheck:
     for s in res.steps:
         m = (t > s.t_start + 0.15 * (s.t_impact - s.t_start)) & (t < s.t_start + 0.85 * (s.t_impact - s.t_start))
         clear += [swing_height(model, ws, xi[:NQ], s.stance) for xi in x[m]]
+    kinetic = min(energies(model, ws, xi, Stance(s))[0] for xi, s in zip(x, st))
     return GaitCheck(
         n_states=NX,
         speed_mps=float(sum(lengths) / sum(periods)),
@@ -92,6 +103,8 @@ def check_gait(model: BipedModel, gait: Gait, controller=None) -> GaitCheck:
         step_widths_m=widths,
         max_abs_torque_nm=float(np.abs(u).max()),
         min_swing_clearance_m=float(min(clear)),
+        min_kinetic_energy_j=float(kinetic),
+        step_up_energy_height_m=float(kinetic / (model.total_mass * GRAVITY)),
     )
 
 

@@ -26,7 +26,7 @@ def check(model, gait):
     return check_gait(model, gait)
 
 
-def test_shipped_gait_passes_the_check(check):
+def test_shipped_gait_passes_the_check(check, model):
     assert check.n_states == NX
     assert check.speed_mps == pytest.approx(0.6, abs=SPEED_TOL)
     assert check.periodicity_residual <= PERIODICITY_TOL
@@ -38,6 +38,9 @@ def test_shipped_gait_passes_the_check(check):
     assert check.step_periods_s[0] == pytest.approx(check.step_periods_s[1], rel=1e-9)
     assert check.step_lengths_m[0] == pytest.approx(check.step_lengths_m[1], rel=1e-9)
     assert check.min_swing_clearance_m > 0.01
+    # the kinetic energy is positive all along (the robot never stops) and the step-up scale is it over m g
+    assert check.min_kinetic_energy_j > 0
+    assert check.step_up_energy_height_m == pytest.approx(check.min_kinetic_energy_j / (model.total_mass * 9.81), rel=1e-12)
 
 
 def test_interpolants_reproduce_the_orbit(model, gait):

@@ -118,6 +118,20 @@ def test_passive_stance_conserves_energy(model, ws, stance, rng):
     assert np.abs(sol.y[:, -1] - x0).max() > 0.05
 
 
+@pytest.mark.parametrize("stance", [Stance.RIGHT, Stance.LEFT])
+def test_kinetic_energy_is_the_quadratic_form_of_the_stance_mass_matrix(model, ws, rng, stance):
+    """Pinocchio's kinetic energy of the floating-base state (energies) equals 1/2 dq^T M(q) dq with the
+    constrained mass matrix of reduced_dynamics: two routes through the same model (the velocity of the
+    pinned stance foot zero in both). 1e-10 relative: round-off of the two assemblies."""
+    from biped_core.dynamics import energies
+
+    x = lifted_state(dq_scale=0.5, rng=rng)
+    M, _ = reduced_dynamics(model, ws, x[:9], x[9:], stance)
+    ke, pe = energies(model, ws, x, stance)
+    assert ke == pytest.approx(0.5 * x[9:] @ M @ x[9:], rel=1e-10)
+    assert ke + pe == total_energy(model, ws, x, stance)
+
+
 def test_bad_input_raises_typed_errors(model, ws):
     with pytest.raises(StateShapeError, match="shape \\(18,\\)"):
         stance_acceleration(model, ws, np.zeros(17), np.zeros(6), Stance.RIGHT)
