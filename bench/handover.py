@@ -146,10 +146,19 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", nargs="+", choices=("xstar", "perturbed"), default=["xstar", "perturbed"],
                     help="the starts: xstar (the exact fixed point) and perturbed (x* with -2 deg/s on the torso roll rate)")
     ap.add_argument("--no-scan", action="store_true", help="skip the scan of intuitive initial outputs")
+    ap.add_argument("--feedback-torque-limit", type=float, default=0.0, metavar="N_M",
+                    help="both controllers, before and after the hand-over, clip each joint's feedback torque at "
+                         "+-N_M N m (biped_core.controllers.OutputZeroingController; 0, default: the paper's law)")
     ap.add_argument("--json", type=Path, help="write every row here")
     ap.add_argument("--markdown", type=Path, help="write the side-by-side table of the gain sets here")
     args = ap.parse_args(argv)
     gain_sets = parse_gain_sets(args.gains)
+    from biped_core.controllers import check_feedback_torque_limit
+
+    try:
+        lim = check_feedback_torque_limit(args.feedback_torque_limit)
+    except ValueError as exc:
+        ap.error(f"--feedback-torque-limit: {exc}")
 
     import os
     import platform
@@ -164,8 +173,9 @@ def main(argv=None) -> int:
 
     wall0 = time.perf_counter()
     model, gait = build_model(), Gait.load()
-    ctl0 = decentralized_controller(model, gait, *initial_gains())
-    targets = {label: decentralized_controller(model, gait, *load_gains_yaml(path)) for label, path in gain_sets.items()}
+    ctl0 = decentralized_controller(model, gait, *initial_gains(), feedback_torque_limit=lim)
+    targets = {label: decentralized_controller(model, gait, *load_gains_yaml(path), feedback_torque_limit=lim)
+               for label, path in gain_sets.items()}
     starts = {}
     if "xstar" in args.starts:
         starts["x*"] = gait.x_star.copy()
@@ -174,7 +184,7 @@ def main(argv=None) -> int:
         xp[NQ + COORDINATE_NAMES.index("torso_roll")] += np.radians(-2.0)
         starts["x* -2 deg/s d torso_roll"] = xp
     out = {"rows": [], "floor": {}, "floor_factor": FLOOR_FACTOR,
-           "gains": {label: os.path.relpath(path, REPO) for label, path in gain_sets.items()}}
+           "gains": {label: os.path.relpath(path, REPO) for label, path in gain_sets.items()}, "feedback_torque_limit": lim}
     for p in args.periods_ms:
         dt = p / 1e3
         for label, ctl1 in targets.items():

@@ -42,3 +42,14 @@ def test_two_gain_sets_side_by_side(ho, tmp_path, capsys):
     table = md.read_text()
     assert "| start | hand-over after step | deviation at hand-over | tuned | corrected |" in table
     assert f"@ {doc['meta']['git_commit'][:10]}" in table and "bench/handover.py --steps 3" in table
+
+
+def test_the_feedback_torque_limit_is_checked_and_recorded(ho, tmp_path, capsys):
+    """``--feedback-torque-limit``: a bad value is refused by name; a valid one is recorded in the results."""
+    with pytest.raises(SystemExit):
+        ho.main(["--feedback-torque-limit", "0.5", "--no-scan"])
+    assert "--feedback-torque-limit: feedback_torque_limit = 0.5 N m must be 0 (off)" in capsys.readouterr().err
+    js = tmp_path / "h.json"
+    assert ho.main(["--steps", "2", "--max-n", "1", "--starts", "xstar", "--no-scan", "--feedback-torque-limit", "100",
+                    "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["feedback_torque_limit"] == 100.0
