@@ -43,6 +43,7 @@ def table(docs: list[tuple[str, dict]]) -> str:
         period = settings.get("period_s")
         control = f"ZOH {period * 1e3:g} ms" if period else "continuous"
         beta = settings.get("impact_correction")
+        limit = settings.get("feedback_torque_limit")
         by_gains: dict = {}
         for b in doc["basins"]:
             by_gains.setdefault(b["gains"], {})[b["reading"]] = b
@@ -51,7 +52,7 @@ def table(docs: list[tuple[str, dict]]) -> str:
             for r in ("single", "all"):
                 b = readings.get(r)
                 cells += ["—", "not run"] if b is None else [f"{b['basin_deg_s']:g}", _edge(doc, b)]
-            label = gains + (f" (correction {beta:g})" if beta else "")
+            label = gains + (f" (correction {beta:g})" if beta else "") + (f" (feedback torque limit {limit:g} N m)" if limit else "")
             out.append(f"| {label} | {control} | " + " | ".join(cells) + f" | {len(doc['walks'])} |")
         where = f" @ {meta['git_commit'][:10]} on {meta.get('host', '?')}" if meta.get("git_commit") else " (commit not recorded)"
         stamps.append(f"{meta.get('command', path)}{where}")

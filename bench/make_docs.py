@@ -62,6 +62,17 @@ SOURCES = {
                            "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --json docs/data/basin_robust.json"),
     "basin_robust_1khz": Source("docs/data/basin_robust_1khz.json",
                                 "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --period 0.001 --json docs/data/basin_robust_1khz.json"),
+    "basin_robust_limit100": Source("docs/data/basin_robust_limit100.json",
+                                    "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --feedback-torque-limit 100 "
+                                    "--json docs/data/basin_robust_limit100.json"),
+    "basin_robust_1khz_limit100": Source("docs/data/basin_robust_1khz_limit100.json",
+                                         "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --feedback-torque-limit 100 "
+                                         "--period 0.001 --readings all --json docs/data/basin_robust_1khz_limit100.json"),
+    "handover_limit100": Source("docs/data/handover_robust_limit100.json",
+                                "python bench/handover.py --starts perturbed --no-scan --feedback-torque-limit 100 --gains "
+                                "tuned=ros2_ws/config/tuned.yaml robust=ros2_ws/config/robust.yaml "
+                                "corrected=ros2_ws/config/corrected.yaml corrected_robust=ros2_ws/config/corrected_robust.yaml "
+                                "--json docs/data/handover_robust_limit100.json --markdown docs/robust_results_handover_limit100.md"),
     "basin_tuned_1khz": Source("docs/data/basin_tuned_1khz.json",
                                "python -m bmi_tuner.basin --gains ros2_ws/config/tuned.yaml --period 0.001 --json docs/data/basin_tuned_1khz.json"),
     "tuned_d3": Source("ros2_ws/config/tuned_d3.json",
@@ -173,6 +184,21 @@ def _handover_table(cache) -> str:
     return "\n".join(out)
 
 
+def _handover_converged(label: str, source: str = "handover_limit100"):
+    """``N = 1, 2`` (the hand-over steps after which the ``label`` set converged) of a bench/handover.py file."""
+    def build(cache) -> str:
+        doc = _load(source, cache)
+        if doc is None:
+            return None
+        ns = [r["n_switch"] for r in doc["rows"] if r["gains"] == label and r["n_switch"] is not None and r["converged"]]
+        tried = [r["n_switch"] for r in doc["rows"] if r["gains"] == label and r["n_switch"] is not None]
+        if not ns:
+            return f"no N of 1-{max(tried)}"
+        return f"N = {', '.join(str(n) for n in ns)} of 1-{max(tried)}"
+
+    return build
+
+
 def _scan_summary(cache) -> str:
     doc = _load("handover", cache)
     if doc is None or "scan" not in doc:
@@ -200,6 +226,7 @@ TABLES = {
     "tuning_history": (_tuning_history, "tuned"),
     "handover": (_handover_table, "handover"),
     "scan_summary": (_scan_summary, "handover"),
+    "handover_limit100_robust": (_handover_converged("robust"), "handover_limit100"),
     "speed_floor": (_speed_floor_table, "speed_floor"),
 }
 

@@ -38,6 +38,10 @@ def test_table_gives_basins_edges_and_provenance(tmp_path, capsys):
     text = md.read_text()
     assert "| g (correction 0.5) | ZOH 1 ms | 2 | 4 (dc0 +4 deg/s: normal force < 0 (-3 N): lift off) | 1 | 2 (all 9 -2 deg/s: completed, not converged) | 5 |" in text
     assert "From: python -m bmi_tuner.basin X @ abcdef0123 on h" in text
+    doc["meta"]["settings"] = {"steps": 50, "feedback_torque_limit": 100.0}  # continuous, the limit on
+    f.write_text(json.dumps(doc))
+    assert _module().main([str(f), "--markdown", str(md)]) == 0
+    assert "| g (feedback torque limit 100 N m) | continuous | 2 |" in md.read_text()
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"meta": {"tool": "other"}}))
     assert _module().main([str(bad)]) == 2 and "not a finished bmi_tuner.basin results file" in capsys.readouterr().err
