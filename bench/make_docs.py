@@ -68,6 +68,9 @@ SOURCES = {
     "basin_robust_1khz_limit100": Source("docs/data/basin_robust_1khz_limit100.json",
                                          "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --feedback-torque-limit 100 "
                                          "--period 0.001 --readings all --json docs/data/basin_robust_1khz_limit100.json"),
+    "basin_robust_1khz_limit100_a": Source("docs/data/basin_robust_1khz_limit100_a.json",
+                                           "python -m bmi_tuner.basin --gains ros2_ws/config/robust.yaml --feedback-torque-limit 100 "
+                                           "--period 0.001 --readings single --json docs/data/basin_robust_1khz_limit100_a.json"),
     "handover_limit100": Source("docs/data/handover_robust_limit100.json",
                                 "python bench/handover.py --starts perturbed --no-scan --feedback-torque-limit 100 --gains "
                                 "tuned=ros2_ws/config/tuned.yaml robust=ros2_ws/config/robust.yaml "
