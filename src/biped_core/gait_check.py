@@ -39,8 +39,8 @@ class GaitCheck:
     min_swing_clearance_m : float
         Lowest swing-foot height between 15 % and 85 % of each step.
     min_kinetic_energy_j : float
-        J. The smallest kinetic energy of the whole robot along the orbit (at mid-stance, where the
-        centre of mass is highest and slowest).
+        J. The smallest kinetic energy of the whole robot along the orbit (every sample of the two
+        re-simulated steps).
     step_up_energy_height_m : float
         m. ``min_kinetic_energy_j / (m g)``: the ground step up whose potential energy m g h equals that
         smallest kinetic energy. A scale, not a bound (the joints do work within a step): a step up

@@ -319,13 +319,8 @@ def run_basins(
         return n + len(inflight)
 
     initargs = (None if subject_path is None else str(subject_path), None if gait_path is None else str(gait_path),
-                {label: [float(v) for v in np.asarray(x, dtype=float)] for label, x in xis.items()}, float(k0), float(k1))
-    if impact_correction or period or feedback_torque_limit:
-        initargs = (*initargs, float(impact_correction))
-    if period or feedback_torque_limit:
-        initargs = (*initargs, float(period), int(n_steps))
-    if feedback_torque_limit:
-        initargs = (*initargs, float(feedback_torque_limit))
+                {label: [float(v) for v in np.asarray(x, dtype=float)] for label, x in xis.items()}, float(k0), float(k1),
+                float(impact_correction), float(period), int(n_steps), float(feedback_torque_limit))  # init_worker's arguments
     if job is None:
         job, initializer = run_walk, init_worker
     runner = JobRunner(job, executor=executor, workers=workers, scheduler=scheduler, initializer=initializer,
