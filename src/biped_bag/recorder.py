@@ -514,8 +514,37 @@ class Recorder(Node):
 
     # --- shutdown ------------------------------------------------------------------------------------------------
 
+    def drain(self) -> int:
+        """Hand every sample still waiting in the readers' histories to its callback; return how many.
+
+        What DDS has received (and acknowledged) but the executor has not delivered yet would be lost with
+        the subscription: a recorder that lags under load and is stopped right after the run. Each reader
+        is emptied in its own order. Sampling readers (the live view) are skipped: only their newest sample
+        counts.
+        """
+        if self._sampler is not None:
+            return 0
+        n = 0
+        for name, sub in list(self._subs.items()):
+            callback = self._callbacks[name]
+            while True:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                if self._use_message_info:
+                    callback(taken[0], taken[1])
+                else:
+                    callback(taken[0])
+                n += 1
+        return n
+
     def stop(self) -> None:
-        """Stop recording: destroy the timer, subscriptions and clients (the bag stays open)."""
+        """Stop recording: record what the readers still hold (:meth:`drain`), then destroy the timer,
+        subscriptions and clients (the bag stays open)."""
+        left = self.drain()
+        if left:
+            print(f"[recorder] recorded {left} messages still waiting in the readers at stop", file=sys.stderr, flush=True)
         self.destroy_timer(self._timer)
         if self._sample_timer is not None:
             self.destroy_timer(self._sample_timer)
@@ -645,7 +674,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[recorder] serving the graph on ws://{args.foxglove_host}:{sink.port} (Foxglove: Open connection -> "
               f"Foxglove WebSocket)", file=sys.stderr, flush=True)
 
-    rclpy.init(args=["biped-recorder", *argv])
+    import signal
+
+    from rclpy.signals import SignalHandlerOptions
+
+    # SIGINT / SIGTERM end the loop, not the context: the readers must stay valid for the drain at stop
+    stop: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=["biped-recorder", *argv], signal_handler_options=SignalHandlerOptions.NO)
     node = None
     executor = None
     try:
@@ -660,7 +696,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # spin_once in a loop rather than spin(): EventsExecutor.spin() of rclpy 7.1.6 busy-loops
         # without firing timers or honouring signals; spin_once behaves.
         deadline = time.monotonic() + args.max_duration if args.max_duration is not None else None
-        while rclpy.ok():
+        while rclpy.ok() and not stop:
             if deadline is not None and time.monotonic() >= deadline:
                 break
             executor.spin_once(timeout_sec=0.1)
@@ -687,6 +723,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 

@@ -7,6 +7,10 @@ from typing import Callable
 
 from biped_core.errors import ParameterError
 
+#: Wall s a node process waits at exit for its matched readers (a recorder) to acknowledge what it
+#: published (:func:`biped_ros.graph.flush_writers`): within the launcher's SIGINT grace (5 s).
+EXIT_FLUSH_TIMEOUT = 2.0
+
 #: Exit codes of the node processes.
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -66,7 +70,12 @@ def run_node(make_node: Callable, args=None, *, on_exit: Callable | None = None)
     """Create a node, spin it until SIGINT / SIGTERM / context shutdown, clean up; return an exit code.
 
     The node process handles SIGINT and SIGTERM itself (rclpy's handlers are off): the spin loop
-    stops after the callback in progress, ``on_exit`` runs, the node is destroyed.
+    stops after the callback in progress, ``on_exit`` runs, the node waits (at most
+    :data:`EXIT_FLUSH_TIMEOUT`) until its matched readers acknowledged every sample it published, and is
+    destroyed. Its Fast DDS writers send a heartbeat every 0.1 s (:func:`biped_ros.graph.use_prompt_acks`,
+    as the simulator's): a sample a loaded reader missed is resent within 0.1 s instead of Fast DDS's 3 s,
+    so a recorder stopped soon after the run still gets the controllers' last commands, and in lockstep
+    a lost command costs the simulator 0.1 s, not 3 s.
 
     Parameters
     ----------
@@ -84,7 +93,10 @@ def run_node(make_node: Callable, args=None, *, on_exit: Callable | None = None)
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
+    from .graph import flush_writers, use_prompt_acks
+
     stop: list[int] = []
+    use_prompt_acks()
     previous = {s: signal.signal(s, lambda signum, _frame: stop.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
@@ -104,6 +116,8 @@ def run_node(make_node: Callable, args=None, *, on_exit: Callable | None = None)
         if node is not None:
             if on_exit is not None:
                 on_exit(node)
+            if rclpy.ok():
+                flush_writers(list(node.publishers), EXIT_FLUSH_TIMEOUT)
             node.destroy_node()
         rclpy.try_shutdown()
         for s, h in previous.items():

@@ -87,6 +87,33 @@ def test_zero_drops_at_1khz(ros, spawn, tmp_path):
           f"max queue {stats['max_queue_depth']}, compression {stats['compression_ratio']:.1f}")
 
 
+def test_stop_records_what_the_readers_still_hold(ros, tmp_path):
+    """Samples DDS has received and acknowledged but no executor has delivered (a recorder that lags
+    under load, stopped right after the run) are recorded at stop: here the recorder is never spun, so
+    every message reaches the bag only through :meth:`Recorder.drain`."""
+    from biped_bag.recorder import Recorder, RecorderOptions
+    from biped_bag.writer import BagWriter
+
+    name = JOINT_TOPICS[0]
+    pubs = make_publishers(ros.node("sim_stand_in"), (name,))
+    (pub, msg), n = pubs[name], 50
+    writer = BagWriter(tmp_path / "bag")
+    rec = Recorder(writer, RecorderOptions(parameter_snapshot=False), context=ros.context, node_name="drained_recorder")
+    try:
+        wait_until(lambda: (rec._poll(), name in rec.recorded_topics)[1], 30.0, "the recorder to see the publisher")
+        wait_until(lambda: pub.get_subscription_count() > 0, 30.0, "the recorder's reader to match")
+        for k in range(n):
+            stamp(msg, k)
+            pub.publish(msg)
+        assert pub.wait_for_all_acked(Duration(seconds=10))  # in the reader's history, not taken
+        rec.stop()
+    finally:
+        rec.destroy_node()
+        writer.close()
+    bag = open_bag(tmp_path / "bag")
+    assert [m.header.stamp.sec for _, _, m in bag.messages([name])] == list(range(n))
+
+
 def test_initial_parameters_and_accepted_changes_recorded(ros, spawn, tmp_path):
     """The gains in effect: values at discovery (/recorder/parameters) + every accepted change."""
     from rcl_interfaces.msg import SetParametersResult

@@ -221,9 +221,11 @@ def test_animation_of_an_offline_result_via_npz(model, tmp_path, capsys):
 # --- a real recorded run ---------------------------------------------------------------------------------------
 
 
-#: Recording attempts: the simulator's keep-last-10 writers drop the samples a lagging recorder has not
-#: acknowledged yet (2 cores, 4 node processes); a recording is used only if it holds every tick. (The
-#: robustness branch gives the simulator deep writer histories; then the first attempt always serves.)
+#: Recording attempts: a recording is used only if it holds every tick of the simulator's topics and
+#: the controllers' command of every tick. The graph's writers keep 1000 samples, resend what a loaded
+#: reader missed within 0.1 s (prompt heartbeats) and wait for the recorder's acknowledgements at exit,
+#: and the recorder records what its readers hold when it stops; the retry is for what is left of
+#: discovery timing on 2 shared cores with 4 node processes.
 RECORDING_ATTEMPTS = 3
 
 
@@ -239,8 +241,9 @@ def _record_one_step(tmp, attempt):
     group = ProcessGroup(env, grace=5.0)
     try:
         rec = group.start("recorder", [sys.executable, "-m", "biped_bag.recorder", "--bag", str(bag_dir)], log_path=str(tmp / "rec.log"))
+        controllers = []
         for name in (HUMAN_NODE, PROSTHESIS_NODE):
-            group.start(name, [sys.executable, "-m", NODE_MODULES[name]], log_path=str(tmp / f"{name}.log"))
+            controllers.append(group.start(name, [sys.executable, "-m", NODE_MODULES[name]], log_path=str(tmp / f"{name}.log")))
         sim = group.start(
             SIM_NODE,
             [
@@ -252,7 +255,8 @@ def _record_one_step(tmp, attempt):
         )  # fmt: skip
         sim.process.wait(timeout=90)
         assert sim.returncode == 0, (tmp / "sim.log").read_text()
-        time.sleep(1.0)  # the recorder receives the last messages
+        for child in controllers:  # as biped-run: the controllers first (each flushes to the recorder), then the recorder
+            group.stop(child)
         rec.process.send_signal(signal.SIGINT)
         rec.process.wait(timeout=30)
         assert rec.returncode == 0, (tmp / "rec.log").read_text()
@@ -270,11 +274,16 @@ def recorded_run(tmp_path_factory):
     counts = []
     for attempt in range(RECORDING_ATTEMPTS):
         bag_dir, summary = _record_one_step(tmp, attempt)
-        got = {t.name: t.message_count for t in open_bag(bag_dir).info.topics}
+        bag = open_bag(bag_dir)
+        got = {t.name: t.message_count for t in bag.info.topics}
         want = {BIPED_STATE.name: summary.ticks + 1, GAIT_PHASE.name: summary.ticks,
                 BIPED_MARKERS.name: len(range(0, summary.ticks, 20)) + 1}  # fmt: skip
-        counts.append({k: (got.get(k, 0), v) for k, v in want.items()})
-        if all(got.get(k) == v for k, v in want.items()):
+        # the commands of ticks 0 .. ticks-1 (that of the final state too if the controller answered it)
+        answered = {t.name: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, _, m in bag.messages([t.name])}
+                    for t in COMMAND_TOPIC.values()}  # fmt: skip
+        ticks_answered = {k: sum(i * 1_000_000 in v for i in range(summary.ticks)) for k, v in answered.items()}
+        counts.append({**{k: (got.get(k, 0), v) for k, v in want.items()}, **{k: (n, summary.ticks) for k, n in ticks_answered.items()}})
+        if all(got.get(k) == v for k, v in want.items()) and all(n == summary.ticks for n in ticks_answered.values()):
             return bag_dir, summary, np.asarray(summary.initial_state)
     raise AssertionError(f"no complete recording in {RECORDING_ATTEMPTS} attempts: (recorded, published) {counts}")
 
