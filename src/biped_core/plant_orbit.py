@@ -13,6 +13,10 @@ stance to the next), which this module finds and analyses:
   fails. The result (:class:`PlantOrbit`) carries status, iterations and residual, the fixed point, the
   central-difference Jacobian A_m = dP_m/dx at it, its eigenvalues, and the margins of the periodic walk
   (smallest normal force, largest friction ratio, largest torque, step times and vectors).
+* The stride map holds the stance foot down whatever its normal force (``SimOptions.check_normal_force``
+  off): a periodic walk whose foot would lift off is still found, and its margins say so. A negative
+  ``min_normal_force_n`` means that no walk of these gains exists on this plant near that orbit; the
+  simulator's walks stop there with "the stance foot would lift off".
 * The Jacobian is by differences because the exact machinery of :mod:`biped_core.poincare` linearizes
   along the *invariant* orbit only; at x* on the nominal plant the two agree (tested), which checks the
   differences.
@@ -172,7 +176,10 @@ class _Map:
 
     def run(self, x: np.ndarray):
         self.count += 1
-        res = simulate(self.plant, x, self.controller, 2, options=SimOptions(rtol=self.rtol, atol=self.rtol), raise_on_fall=False)
+        # the foot is held whatever the contact force: the orbit is found where it exists, and its margins
+        # say whether the stance foot would stay down on it (the simulator's normal-force check, off here)
+        opts = SimOptions(rtol=self.rtol, atol=self.rtol, check_normal_force=False)
+        res = simulate(self.plant, x, self.controller, 2, options=opts, raise_on_fall=False)
         if res.status == "completed" and res.n_steps == 2:
             return res
         self.falls += 1

@@ -284,6 +284,12 @@ def simulate(
 
         u, force = _start_point(model, ws, t, x, stance, controller)
         rec.add(t, x, u, stance, force)
+        # the step's first instant is a state like any other: after an impact the new stance foot must be
+        # pushed on by the command of the new stance (a pull lifts it off at once)
+        reason = _fall_check(model, ws, x, stance, opts, force)
+        if reason:
+            when = "at the start" if k == 0 else "right after the impact"
+            return _fell(rec, f"{reason} at t = {t:.3f} s ({when} of step {k})", raise_on_fall)
         solver = DOP853(rhs, t, x, t_bound=t + opts.max_step_time, rtol=opts.rtol, atol=opts.atol)
         s_prev = swing_height(model, ws, x[:NQ], stance, ground)
         lifted = s_prev > opts.lift_height
@@ -322,6 +328,9 @@ def simulate(
 
         u, force = _start_point(model, ws, t_hit, x_minus, stance, controller)
         rec.add(t_hit, x_minus, u, stance, force)
+        reason = _fall_check(model, ws, x_minus, stance, opts, force)
+        if reason:
+            return _fell(rec, f"{reason} at t = {t_hit:.3f} s (at the touchdown that ends step {k})", raise_on_fall)
         step_vec = step_vector(model, ws, x_minus[:NQ], stance)
         imp = impact(model, ws, x_minus, stance)
         if imp.impulse[2] <= 0:

@@ -112,3 +112,20 @@ def test_advance_with_the_workspace_memos_equals_fresh_workspaces(model, gait):
             continue
         assert np.array_equal(r.ddq, want) and np.array_equal(force, last_contact_force(fresh))
     assert b.step_index >= 1
+
+
+def test_a_command_that_pulls_the_stance_foot_at_the_first_instant_is_a_fall(model, gait):
+    """The first instant of a step is checked like every other: +300 N m on the right hip roll at x* (right
+    stance) asks the ground for a pull (-68.5 N, from the constraint dynamics), so the walk stops at once;
+    without the normal-force check the same command runs on (the check, not the dynamics, stops it)."""
+    u = np.zeros(6)
+    u[0] = 300.0
+
+    def pull(t, x, stance):
+        return u if t < 1e-3 else np.zeros(6)
+
+    res = simulate(model, gait.x_star, pull, 1, raise_on_fall=False)
+    assert res.status == "fell" and "at the start of step 0" in res.reason and "normal force < 0 (-68.5 N)" in res.reason
+    assert res.t.size == 1  # stopped at the first sample
+    free = simulate(model, gait.x_star, pull, 1, options=SimOptions(check_normal_force=False, max_step_time=0.01), raise_on_fall=False)
+    assert free.t.size > 1 and "start of step 0" not in free.reason
