@@ -73,3 +73,17 @@ def test_mismatch_bad_arguments(mo, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     assert mo.main(["--feedback-torque-limit", "0.5"]) == 2
     assert "--feedback-torque-limit" in capsys.readouterr().err
+
+
+def test_mismatch_page_from_a_results_file(mo, tmp_path, capsys):
+    row = {"gains": "robust", "row": "prosthesis_down", "parameter": "prosthesis_mass_scale", "levels": [0.9, 0.6],
+           "feedback_torque_limit": 0.0, "points": [_point(0.9), _point(0.6, rho=1.07, eig=(-1.07, 0.0))]}  # fmt: skip
+    js, md = tmp_path / "m.json", tmp_path / "m.md"
+    js.write_text(json.dumps({"meta": {"git_commit": "0123456789", "host": "box", "cpus": 2, "command": "python bench/mismatch_orbits.py"},
+                              "wall_s": 12.0, "rows": [row]}))  # fmt: skip
+    assert mo.main(["--from-json", str(js), "--markdown", str(md)]) == 0
+    page = md.read_text()
+    assert "commit 0123456 on box, 2 cores" in page and "**robust**" in page
+    assert "prosthesis mass to -40.0 %" in page and "period doubling" in page
+    assert mo.main(["--from-json", str(tmp_path / "missing.json")]) == 2
+    assert "missing.json" in capsys.readouterr().err
