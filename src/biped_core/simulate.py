@@ -507,6 +507,13 @@ def advance_period(
         s_prev = swing_height(model, ws, x[:NQ], stance, ground)
     z_stance = None  # the stance foot's height in the last swing-height evaluation at x (-pelvis height)
     lifted = state.lifted or s_prev > opts.lift_height
+    if t - step_start < dt:
+        # the first command of a step (after an impact, or at the start) acts from this instant on: the
+        # stance foot must take it without a pull, as at every later sample
+        stance_acceleration(model, ws, x, u, stance, validate=False)
+        reason = _fall_check(model, ws, x, stance, opts, last_contact_force(ws))
+        if reason:
+            return PeriodResult(state, impacts, f"{reason} at t = {t:.4f} s (the first command of step {k})")
     while t < t_end - 1e-15:
         hh = min(h, t_end - t)
         xn = _rk4(model, ws, x, u, stance, hh)
@@ -547,6 +554,12 @@ def advance_period(
             lifted = s_prev > opts.lift_height
             if imp.impulse[2] <= 0:
                 return PeriodResult(HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts, "non-positive impact impulse")
+            # right after the impact the held command (computed for the old stance) acts on the new one
+            stance_acceleration(model, ws, x, u, stance, validate=False)
+            reason = _fall_check(model, ws, x, stance, opts, last_contact_force(ws))
+            if reason:
+                return PeriodResult(HybridState(t, x, stance, k, step_start, foot_world, x_step_start, lifted), impacts,
+                                    f"{reason} at t = {t:.4f} s (right after the impact, under the held command)")
             continue
         if armed and not lifted and s_new <= 0:
             return PeriodResult(

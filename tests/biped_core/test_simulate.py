@@ -129,3 +129,12 @@ def test_a_command_that_pulls_the_stance_foot_at_the_first_instant_is_a_fall(mod
     assert res.t.size == 1  # stopped at the first sample
     free = simulate(model, gait.x_star, pull, 1, options=SimOptions(check_normal_force=False, max_step_time=0.01), raise_on_fall=False)
     assert free.t.size > 1 and "start of step 0" not in free.reason
+
+
+def test_sampled_loop_checks_the_first_command_of_a_step(model, gait):
+    """The same pull as a zero-order-hold command: the first period's command is checked at its first
+    instant (the end-of-period check alone would see the state 1 ms later)."""
+    u = np.zeros(6)
+    u[0] = 300.0
+    res = simulate_sampled(model, gait.x_star, lambda t, x, stance: u if t < 1e-9 else np.zeros(6), 1, raise_on_fall=False)
+    assert res.status == "fell" and "the first command of step 0" in res.reason and "(-68.5 N)" in res.reason
