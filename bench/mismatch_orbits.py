@@ -196,18 +196,31 @@ def main(argv=None) -> int:
             return 2
     jobs = [(g, str(files[g]), row, limit) for g in args.gains for row in args.rows]
     t0 = time.perf_counter()
+    command = " ".join(["python bench/mismatch_orbits.py", *(argv if argv is not None else sys.argv[1:])])
+    results: list[dict] = []
+
+    def write(complete: bool) -> dict:
+        # rewritten after every row, so a campaign that is stopped keeps what it finished
+        done = sorted(results, key=lambda r: jobs.index((r["gains"], r["gains_file"], r["row"], r["feedback_torque_limit"])))
+        doc = {"meta": run_meta(command=command), "complete": complete, "wall_s": time.perf_counter() - t0,
+               "rows": done, "summary": [summarize(r) for r in done]}  # fmt: skip
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(doc, indent=1) + "\n")
+        return doc
+
     if args.workers > 1:
         with Pool(min(args.workers, len(jobs))) as pool:
-            results = pool.map(run_row, jobs, chunksize=1)
+            for r in pool.imap_unordered(run_row, jobs, chunksize=1):
+                results.append(r)
+                write(False)
     else:
-        results = [run_row(j) for j in jobs]
-    doc = {"meta": run_meta(command=" ".join(["python bench/mismatch_orbits.py", *(argv if argv is not None else sys.argv[1:])])),
-           "wall_s": time.perf_counter() - t0, "rows": results, "summary": [summarize(r) for r in results]}  # fmt: skip
+        for j in jobs:
+            results.append(run_row(j))
+            write(False)
+    doc = write(True)
     text = _page(doc)
     print(text)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1) + "\n")
     if args.markdown:
         args.markdown.write_text(text + "\n")
     return 0

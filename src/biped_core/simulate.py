@@ -296,9 +296,9 @@ def simulate(
         t_hit = None
         while solver.status == "running":
             t_old = solver.t
-            solver.step()
+            message = solver.step()  # scipy's OdeSolver.step returns the failure message (None on success)
             if solver.status == "failed":
-                reason = f"integrator failed in step {k}: {solver.message}"
+                reason = f"integrator failed in step {k}: {message}"
                 return _fell(rec, reason, raise_on_fall)
             tn, xn = solver.t, solver.y
             s_new = swing_height(model, ws, xn[:NQ], stance, ground) if np.all(np.isfinite(xn)) else np.nan

@@ -138,3 +138,16 @@ def test_sampled_loop_checks_the_first_command_of_a_step(model, gait):
     u[0] = 300.0
     res = simulate_sampled(model, gait.x_star, lambda t, x, stance: u if t < 1e-9 else np.zeros(6), 1, raise_on_fall=False)
     assert res.status == "fell" and "the first command of step 0" in res.reason and "(-68.5 N)" in res.reason
+
+
+def test_an_integrator_failure_is_a_fall_with_the_integrators_message(model, gait, monkeypatch):
+    import biped_core.simulate as sim
+
+    class Failing(sim.DOP853):
+        def step(self):
+            self.status = "failed"
+            return "Required step size is less than spacing between numbers."
+
+    monkeypatch.setattr(sim, "DOP853", Failing)
+    res = simulate(model, gait.x_star, lambda t, x, stance: np.zeros(6), 1, raise_on_fall=False)
+    assert res.status == "fell" and res.reason == "integrator failed in step 0: Required step size is less than spacing between numbers."
