@@ -102,18 +102,20 @@ def test_near_the_fixed_point_the_stride_map_is_the_unlimited_one(model, gait, t
 
 
 @pytest.mark.slow  # a 31-step and a 22-step continuous walk, ~25 s
-def test_the_limited_law_walks_the_2cm_step_down_the_papers_law_does_not(model, gait, tuned):
-    """The edge the limit was built for (docs/robust.md 5.7): a 2 cm step down at step 20 lands 27 ms late
-    and the paper's law, driving the output error back with up to 310 N m, lifts its stance foot off two
-    steps later; with each feedback torque clipped at 100 N m the walk goes on, and from the first section
-    state the step moved (0.43 from x*) every stride brings it closer, to below 1e-2 by step 30."""
+def test_the_limited_law_walks_the_1p5cm_step_down_the_papers_law_does_not(model, gait, tuned):
+    """What the limit carries (docs/robust.md 5.7, re-measured in 5.9): a 1.5 cm step down at step 20
+    lands late and the paper's law, driving the output error back at once, pulls the new stance foot
+    right after the impact that ends step 21 (-487 N); with each feedback torque clipped at 100 N m the
+    walk goes on, and from the first section state the step moved (0.34 from x*) every stride brings it
+    closer, to below 1e-2 by step 30. (The 2 cm step down falls with both: -23 N after the impact of
+    step 22 with the limit.)"""
     from biped_core.perturbations import ground_step, impact_section_states
 
-    opts = SimOptions(rtol=1e-8, atol=1e-8, ground_heights=ground_step(20, -0.02))
+    opts = SimOptions(rtol=1e-8, atol=1e-8, ground_heights=ground_step(20, -0.015))
     paper = simulate(model, gait.x_star, decentralized_controller(model, gait, *tuned), 31, options=opts, raise_on_fall=False)
     limited = simulate(model, gait.x_star, decentralized_controller(model, gait, *tuned, feedback_torque_limit=100.0), 31,
                        options=opts, raise_on_fall=False)
-    assert paper.status == "fell" and "lift off" in paper.reason and paper.n_steps < 24
+    assert paper.status == "fell" and "lift off" in paper.reason and "right after the impact" in paper.reason and paper.n_steps < 24
     assert limited.status == "completed" and limited.n_steps == 31
     assert np.abs(limited.u).max() > 100.0  # the limit clips the feedback only: u* on top of it
     dev = np.linalg.norm(impact_section_states(limited.steps) - gait.x_star, axis=1)[10:]  # from the end of step 21
