@@ -76,6 +76,8 @@ SOURCES = {
                                 "tuned=ros2_ws/config/tuned.yaml robust=ros2_ws/config/robust.yaml "
                                 "corrected=ros2_ws/config/corrected.yaml corrected_robust=ros2_ws/config/corrected_robust.yaml "
                                 "--json docs/data/handover_robust_limit100.json --markdown docs/robust_results_handover_limit100.md"),
+    "basin_tuned": Source("docs/data/basin_tuned.json",
+                          "python -m bmi_tuner.basin --gains ros2_ws/config/tuned.yaml --json docs/data/basin_tuned.json"),
     "basin_tuned_1khz": Source("docs/data/basin_tuned_1khz.json",
                                "python -m bmi_tuner.basin --gains ros2_ws/config/tuned.yaml --period 0.001 --json docs/data/basin_tuned_1khz.json"),
     "tuned_d3": Source("ros2_ws/config/tuned_d3.json",
