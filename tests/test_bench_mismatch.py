@@ -85,5 +85,9 @@ def test_mismatch_page_from_a_results_file(mo, tmp_path, capsys):
     page = md.read_text()
     assert "commit 0123456 on box, 2 cores" in page and "**robust**" in page
     assert "prosthesis mass to -40.0 %" in page and "period doubling" in page
+    doc = json.loads(js.read_text())
+    js.write_text(json.dumps({**doc, "complete": False}))
+    assert mo.main(["--from-json", str(js)]) == 0
+    assert "**Incomplete**: the campaign was stopped after 1 rows" in capsys.readouterr().out
     assert mo.main(["--from-json", str(tmp_path / "missing.json")]) == 2
     assert "missing.json" in capsys.readouterr().err
