@@ -113,7 +113,7 @@ def summarize(result: dict) -> dict:
     return out
 
 
-def _pct(level, param) -> str:
+def _pct(level) -> str:
     return "-" if level is None else f"{(level - 1) * 100:+.1f} %"
 
 
@@ -130,11 +130,11 @@ def markdown(results: list[dict]) -> str:
             s = summarize(r)
             who = "prosthesis" if s["parameter"].startswith("prosthesis") else "human"
             stable = ("none" if s["last_stable_level"] is None else
-                      f"{_pct(s['last_stable_level'], who)} ({s['last_stable_rho']:.3f}, {s['last_stable_min_normal_force_n']:.0f} N, "
+                      f"{_pct(s['last_stable_level'])} ({s['last_stable_rho']:.3f}, {s['last_stable_min_normal_force_n']:.0f} N, "
                       f"{s['last_stable_max_friction_ratio']:.2f}, {s['last_stable_max_torque_nm']:.0f} N m)")  # fmt: skip
-            unstable = "-" if s["unstable_level"] is None else f"{_pct(s['unstable_level'], who)} (rho {s['unstable_rho']:.3f}, {s['unstable_kind']})"
-            lost = "-" if s["lost_level"] is None else f"{_pct(s['lost_level'], who)}: {s['lost_message']}"
-            lines.append(f"| {who} mass to {_pct(s['target'], who)} | {stable} | {unstable} | {_pct(s['lift_off_level'], who)} | {lost} |")
+            unstable = "-" if s["unstable_level"] is None else f"{_pct(s['unstable_level'])} (rho {s['unstable_rho']:.3f}, {s['unstable_kind']})"
+            lost = "-" if s["lost_level"] is None else f"{_pct(s['lost_level'])}: {s['lost_message']}"
+            lines.append(f"| {who} mass to {_pct(s['target'])} | {stable} | {unstable} | {_pct(s['lift_off_level'])} | {lost} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -405,15 +405,20 @@ class Recorder(Node):
 
         order = sorted(self._subs, key=lambda n: self._topics[n][1] != CLOCK_TYPE)
         for name in order:
-            sub = self._subs[name]
-            with sub.handle:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            if taken is None:
-                continue
-            if self._use_message_info:
-                self._callbacks[name](taken[0], taken[1])
-            else:
-                self._callbacks[name](taken[0])
+            self._take(name)
+
+    def _take(self, name: str) -> bool:
+        """Take one sample from the reader of ``name`` and hand it to its callback; False if it held none."""
+        sub = self._subs[name]
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        if taken is None:
+            return False
+        if self._use_message_info:
+            self._callbacks[name](taken[0], taken[1])
+        else:
+            self._callbacks[name](taken[0])
+        return True
 
     def _poll(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -525,17 +530,8 @@ class Recorder(Node):
         if self._sampler is not None:
             return 0
         n = 0
-        for name, sub in list(self._subs.items()):
-            callback = self._callbacks[name]
-            while True:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                if self._use_message_info:
-                    callback(taken[0], taken[1])
-                else:
-                    callback(taken[0])
+        for name in list(self._subs):
+            while self._take(name):
                 n += 1
         return n
 

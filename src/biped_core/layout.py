@@ -44,6 +44,8 @@ COORDINATE_NAMES: tuple[str, ...] = (
 )
 NQ = len(COORDINATE_NAMES)  # 9 configuration coordinates
 NX = 2 * NQ  # 18 states
+#: The 18 states by name: the coordinates, then their rates ('d' + coordinate), as x is laid out.
+STATE_LABELS: tuple[str, ...] = COORDINATE_NAMES + tuple("d" + n for n in COORDINATE_NAMES)
 NU = 6  # actuated joints (both hips 2-DOF, both knees)
 
 TORSO_IDX = (0, 1, 2)

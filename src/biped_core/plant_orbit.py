@@ -39,7 +39,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import ParameterError
-from .layout import COORDINATE_NAMES, NX
+from .layout import NX, STATE_LABELS
 from .simulate import SimOptions, simulate
 
 #: Integrator tolerance of the stride map here (DOP853 rtol = atol): the differences with FD_STEP divide
@@ -54,9 +54,6 @@ FIXED_POINT_TOL = 1e-7
 LINE_SEARCH = (1.0, 0.5, 0.25, 0.125, 0.0625)
 #: Statuses of :class:`PlantOrbit`.
 CONVERGED, MAX_ITER, FELL, STALLED = "converged", "max_iter", "fell", "stalled"
-
-STATE_NAMES: tuple[str, ...] = COORDINATE_NAMES + tuple("d" + n for n in COORDINATE_NAMES)
-
 
 @dataclass(frozen=True)
 class OrbitMargins:
@@ -142,7 +139,7 @@ class PlantOrbit:
         v = np.abs(V[:, int(np.argmax(np.abs(w)))])
         v = v / np.linalg.norm(v)
         order = np.argsort(v)[::-1][:n]
-        return [(STATE_NAMES[i], float(v[i])) for i in order]
+        return [(STATE_LABELS[i], float(v[i])) for i in order]
 
     def as_dict(self) -> dict:
         """JSON-ready summary (eigenvalues as [re, im] pairs)."""

@@ -24,7 +24,7 @@ import numpy as np
 from .closed_loop import decentralized_controller
 from .gait import Gait
 from .gains import DEFAULT_K0, DEFAULT_K1
-from .layout import COORDINATE_NAMES, NQ, Stance
+from .layout import NQ, STATE_LABELS, Stance
 from .model import BipedModel, build_model
 from .simulate import SimOptions, simulate, simulate_sampled
 
@@ -68,7 +68,7 @@ class Walk:
 
     @property
     def label(self) -> str:
-        name = "all 9" if self.component is None else "d" + COORDINATE_NAMES[self.component]
+        name = "all 9" if self.component is None else STATE_LABELS[NQ + self.component]
         return f"{name} {self.amplitude_deg_s:+g} deg/s"
 
     def as_dict(self) -> dict:

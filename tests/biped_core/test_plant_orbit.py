@@ -10,6 +10,7 @@ import pytest
 
 from biped_core import plant_orbit as po
 from biped_core.errors import ParameterError
+from biped_core.layout import STATE_LABELS
 
 REPO = Path(__file__).resolve().parents[2]
 XI = np.load(REPO / "ros2_ws" / "config" / "tuned.xi.npy")
@@ -51,7 +52,7 @@ def test_nominal_plant_fixed_point_is_x_star_and_the_difference_jacobian_is_the_
     d = json.loads(json.dumps(r.as_dict()))
     assert d["status"] == "converged" and len(d["eigenvalues"]) == 18 and len(d["dominant_mode"]) == 3
     names = [n for n, _ in r.dominant_mode(18)]
-    assert sorted(names) == sorted(po.STATE_NAMES)  # every state once
+    assert sorted(names) == sorted(STATE_LABELS)  # every state once
     assert sum(w * w for _, w in r.dominant_mode(18)) == pytest.approx(1.0)
 
 
